@@ -1,0 +1,15 @@
+# The omnidirectional hexarotor of the paper (Rashad et al.), as simulated in Section V.
+# Geometry: the paper's parametrisation (eq. 1-2, 6-7), given in the paper's z-up body frame and
+# converted to body FRD by the loader. Values the paper leaves open are marked "chosen".
+name: paper-hexarotor
+mass: 0.6                 # kg (Section V)
+inertia: [0.5, 0.5, 2.0]  # kg m^2, diagonal (Section V)
+geometry:
+  type: tilted_hexagon
+  arm_length: 0.5         # m (chosen: the paper's simulation does not give L)
+  alpha_deg: 45.0         # axial tilt: our verified c_F = 0.5 optimum (docs/paper-notes.md; the paper prints 47.7)
+  beta_deg: 0.0
+  gamma: 0.0              # drag-to-thrust ratio (m); neglected as in the paper's design
+  spin: [1, -1, 1, -1, 1, -1]
+  thrust_max: 10.0        # N per rotor (chosen), reversible
+  thrust_min: -10.0

@@ -1,0 +1,3 @@
+from hexa_offboard.cli import main
+
+raise SystemExit(main())
