@@ -1,0 +1,81 @@
+"""MAVLink pack and parse costs with pymavlink (the service's per-tick wire work).
+
+Run: python -m bench.bench_mavlink [--quick]
+
+The baseline for parsing is byte-at-a-time feeding (`parse_char` per byte, what a naive serial
+reader does); ours hands whole datagrams to `parse_buffer`. The baseline for packing is the
+generated `*_send`-style path that builds a new message object every call; ours packs a message
+object that is reused and only has its fields updated.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+
+from pymavlink.dialects.v20 import common as mavlink2
+
+from bench.timing import summary_us, time_calls
+
+
+def _parse_datagram_fixture():
+    tx = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)
+    msg = mavlink2.MAVLink_attitude_quaternion_message(1000, 1.0, 0.0, 0.0, 0.0, 0.1, 0.2, 0.3, [0, 0, 0, 0])
+    return bytes(msg.pack(tx))
+
+
+def run(quick: bool = False) -> dict:
+    n = 2000 if quick else 20000
+    results = {}
+
+    rx = mavlink2.MAVLink(None)
+    rx.robust_parsing = True
+    datagram = _parse_datagram_fixture()
+    ours = time_calls(rx.parse_buffer, [(datagram,)] * 100, repeats=n // 100)
+
+    rx_b = mavlink2.MAVLink(None)
+    rx_b.robust_parsing = True
+    single_bytes = [datagram[i : i + 1] for i in range(len(datagram))]
+
+    def bytewise():
+        for b in single_bytes:
+            rx_b.parse_char(b)
+
+    base = time_calls(bytewise, [()] * 100, repeats=max(1, n // 1000))
+    results["mavlink_parse_attitude_quaternion"] = summary_us(ours, base)
+
+    mav = mavlink2.MAVLink(None, srcSystem=191, srcComponent=191)
+    reused = mavlink2.MAVLink_set_actuator_control_target_message(0, 0, 1, 1, [0.0] * 8)
+
+    def pack_reused(t_us, controls):
+        reused.time_usec = t_us
+        reused.controls = controls
+        return reused.pack(mav)
+
+    def pack_new(t_us, controls):
+        return mavlink2.MAVLink_set_actuator_control_target_message(t_us, 0, 1, 1, controls).pack(mav)
+
+    args = [(k, [0.1, -0.2, 0.3, -0.4, 0.5, -0.6, 0.0, 0.0]) for k in range(100)]
+    results["mavlink_pack_set_actuator_control_target"] = summary_us(
+        time_calls(pack_reused, args, repeats=n // 100), time_calls(pack_new, args, repeats=n // 100)
+    )
+    return results
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--quick", action="store_true")
+    p.add_argument("--json", action="store_true")
+    args = p.parse_args()
+    res = run(args.quick)
+    if args.json:
+        print(json.dumps(res, indent=2))
+        return
+    print("command: python -m bench.bench_mavlink" + (" --quick" if args.quick else ""))
+    for name, r in res.items():
+        ratio = r["baseline_median"] / r["median"]
+        print(f"{name:45s} median {r['median']:7.2f} us  p99 {r['p99']:7.2f} us  baseline {r['baseline_median']:7.2f} us  ({ratio:.1f}x)")
+
+
+if __name__ == "__main__":
+    main()

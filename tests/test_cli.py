@@ -1,0 +1,55 @@
+"""The command line's contract: help, exit codes, and errors as one line instead of tracebacks."""
+
+import subprocess
+import sys
+
+import pytest
+
+from hexa_offboard import cli
+from hexa_offboard.errors import ConfigError, HexaError
+
+
+def test_help_lists_commands(capsys):
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["--help"])
+    assert exc.value.code == 0
+    out = capsys.readouterr().out
+    assert "bench" in out and "Exit codes" in out
+
+
+def test_no_command_is_bad_usage(capsys):
+    assert cli.main([]) == 2
+
+
+def test_unknown_command_is_bad_usage(capsys):
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["no-such-command"])
+    assert exc.value.code == 2
+
+
+@pytest.mark.parametrize("error, code", [(ConfigError("bad", source="f.yaml", key="a.b"), 2), (HexaError("boom"), 1)])
+def test_errors_become_exit_codes_and_one_line(monkeypatch, capsys, error, code):
+    def failing(args):
+        raise error
+
+    parser = cli.build_parser()
+    args = parser.parse_args(["bench"])
+    monkeypatch.setattr(cli, "build_parser", lambda: _FixedParser(args, failing))
+    assert cli.main(["bench"]) == code
+    err = capsys.readouterr().err.strip()
+    assert err.count("\n") == 0 and "Traceback" not in err
+    assert str(error) in err
+
+
+class _FixedParser:
+    def __init__(self, args, run):
+        args._run = run
+        self.args = args
+
+    def parse_args(self, argv):
+        return self.args
+
+
+def test_python_dash_m_entry_point():
+    proc = subprocess.run([sys.executable, "-m", "hexa_offboard", "--version"], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0 and "hexa-offboard" in proc.stdout
