@@ -1,0 +1,300 @@
+"""Rigid body on SE(3): the Euler-Poincare equations (paper eq. 14-15) and a Lie-group integrator.
+
+    H' = H T~                                   (14)
+    I T' = ad_T^T (I T) + W_g + W               (15)
+    W_g = [0; m R^T g_world]                    (21, with gravity a vector: z-up [0,0,-9.81], NED [0,0,9.81])
+
+Twist T = [omega; v] and wrench W = [tau; f] are in body coordinates; v = R^T d(xi)/dt (eq. 17).
+Written out, (15) is J omega' = J omega x omega + tau and m v' = m v x omega + m R^T g + f.
+
+The integrator is RKMK4 (Runge-Kutta-Munthe-Kaas, classical RK4 tableau) on SO(3) x R^3: the
+attitude advances as R exp(Theta) with Theta from the dexp^-1 series (terms up to the double
+commutator, enough for order 4), so R stays a rotation to rounding; position and the world-frame
+velocity R v are in a vector space, where RKMK is plain RK4. This is the same method as RKMK4 on
+SE(3) but cheaper, and it is exact for free fall.
+
+The hot path works on flat tuples of Python floats (`RigidBody.step_flat`): state
+x = (R row-major 9, p 3, omega 3, v 3), wrench w = (tau 3, f 3). Small numpy arrays cost about a
+microsecond per operation here, scalar floats about 20 ns.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+# Below this |Theta|^2 (|Theta| < 0.045 rad) the exponential's coefficients use their Taylor
+# series to th^6: the first omitted term is th^8/9! < 1e-16, below rounding, and it saves the
+# sqrt, sin, cos and divisions in every stage at ordinary step sizes.
+_SERIES_TH2 = 2e-3
+
+
+def _exp_coeffs(th2: float) -> tuple[float, float]:
+    """(sin th / th, (1 - cos th) / th^2) for th^2 = |Theta|^2, by series when small."""
+    if th2 < _SERIES_TH2:
+        return (
+            1.0 - th2 * (1.0 / 6.0 - th2 * (1.0 / 120.0 - th2 / 5040.0)),
+            0.5 - th2 * (1.0 / 24.0 - th2 * (1.0 / 720.0 - th2 / 40320.0)),
+        )
+    th = math.sqrt(th2)
+    return math.sin(th) / th, (1.0 - math.cos(th)) / th2
+
+
+@dataclass(frozen=True, slots=True)
+class RigidBodyState:
+    R: np.ndarray  # 3x3, body -> world
+    p: np.ndarray  # (3,) position of the body origin (centre of mass) in the world frame, m
+    omega: np.ndarray  # (3,) body angular velocity, rad/s
+    v: np.ndarray  # (3,) body linear velocity R^T d(p)/dt, m/s
+
+    def pose(self) -> np.ndarray:
+        H = np.eye(4)
+        H[:3, :3] = self.R
+        H[:3, 3] = self.p
+        return H
+
+    def twist(self) -> np.ndarray:
+        return np.concatenate([self.omega, self.v])
+
+    def velocity_world(self) -> np.ndarray:
+        return self.R @ self.v
+
+    def flat(self) -> tuple:
+        """(R row-major 9, p 3, omega 3, v 3) as Python floats, for the fast paths."""
+        try:
+            return (*self.R.ravel().tolist(), *self.p.tolist(), *self.omega.tolist(), *self.v.tolist())
+        except AttributeError:  # built from lists rather than arrays
+            return tuple(np.concatenate([np.ravel(self.R), self.p, self.omega, self.v]).astype(float).tolist())
+
+    @classmethod
+    def from_flat(cls, x) -> "RigidBodyState":
+        a = np.array(x, dtype=float)
+        return cls(a[:9].reshape(3, 3), a[9:12], a[12:15], a[15:18])
+
+    @classmethod
+    def at_rest(cls, R=None, p=None) -> "RigidBodyState":
+        R = np.eye(3) if R is None else np.array(R, dtype=float)
+        p = np.zeros(3) if p is None else np.array(p, dtype=float)
+        return cls(R, p, np.zeros(3), np.zeros(3))
+
+
+def check_inertia(mass, inertia) -> tuple[float, np.ndarray]:
+    """Validate mass > 0 and a symmetric positive-definite 3x3 inertia; return them as floats."""
+    mass = float(mass)
+    J = np.array(inertia, dtype=float)
+    if J.shape == (3,):
+        J = np.diag(J)
+    if not (math.isfinite(mass) and mass > 0.0):
+        raise ValueError(f"mass must be a positive number, got {mass}")
+    if J.shape != (3, 3) or not np.all(np.isfinite(J)):
+        raise ValueError(f"inertia must be a finite 3x3 matrix, got shape {J.shape}")
+    if not np.allclose(J, J.T, rtol=0.0, atol=1e-12 * max(1.0, float(np.abs(J).max()))):
+        raise ValueError("inertia must be symmetric")
+    if np.linalg.eigvalsh(J).min() <= 0.0:
+        raise ValueError("inertia must be positive definite")
+    return mass, 0.5 * (J + J.T)
+
+
+class RigidBody:
+    """A floating rigid body with body-frame inertia and a constant world gravity vector."""
+
+    def __init__(self, mass, inertia, gravity):
+        self.mass, self.inertia = check_inertia(mass, inertia)
+        g = np.array(gravity, dtype=float)
+        if g.shape != (3,) or not np.all(np.isfinite(g)):
+            raise ValueError(f"gravity must be a finite 3-vector, got {gravity!r}")
+        self.gravity = g
+        self._g = tuple(g.tolist())
+        # The integrator works in principal axes (Euler's equations then cost 3 products each).
+        # For a diagonal inertia those are the body axes; otherwise J = Q diag(Jd) Q^T and each
+        # step converts in and out (slower, and rare: airframes are specified in principal axes).
+        J = self.inertia
+        if np.count_nonzero(J - np.diag(np.diag(J))) == 0:
+            Jd, self._Q = np.diag(J).copy(), None
+        else:
+            Jd, Q = np.linalg.eigh(J)
+            if np.linalg.det(Q) < 0.0:
+                Q[:, 0] = -Q[:, 0]
+            self._Q = Q
+        self._Jd = tuple(Jd.tolist())
+        jx, jy, jz = self._Jd
+        self._euler = ((jy - jz) / jx, (jz - jx) / jy, (jx - jy) / jz)
+
+    # -- numpy API ------------------------------------------------------------------------
+    def acceleration(self, state: RigidBodyState, wrench) -> np.ndarray:
+        """dT/dt = I^-1 (ad_T^T I T + W_g + W), eq. 15, as (6,) [omega'; v'] in body coordinates."""
+        w, v, R = state.omega, state.v, state.R
+        W = np.asarray(wrench, dtype=float)
+        domega = np.linalg.solve(self.inertia, np.cross(self.inertia @ w, w) + W[:3])
+        dv = np.cross(v, w) + R.T @ self.gravity + W[3:] / self.mass
+        return np.concatenate([domega, dv])
+
+    def step(self, state: RigidBodyState, wrench, dt: float, force_world=None) -> RigidBodyState:
+        """Advance by dt with the body wrench [tau; f] held constant over the step.
+
+        `force_world` (optional, N) is an extra force held constant in the world frame, such as
+        wind; gravity is already included. Sum body-frame disturbances into `wrench` yourself.
+        """
+        if not dt > 0.0:
+            raise ValueError(f"dt must be > 0, got {dt}")
+        fw = (0.0, 0.0, 0.0) if force_world is None else tuple(np.asarray(force_world, dtype=float).tolist())
+        x = self.step_flat(state.flat(), tuple(np.asarray(wrench, dtype=float).tolist()), dt, fw)
+        return RigidBodyState.from_flat(x)
+
+    def energy(self, state: RigidBodyState) -> float:
+        """Kinetic energy 1/2 T^T I T (J)."""
+        w, v = state.omega, state.v
+        return 0.5 * float(w @ self.inertia @ w) + 0.5 * self.mass * float(v @ v)
+
+    def spatial_momentum(self, state: RigidBodyState) -> np.ndarray:
+        """Momentum in world coordinates [angular about the world origin; linear] (conserved when free)."""
+        P = self.mass * (state.R @ state.v)
+        L = state.R @ (self.inertia @ state.omega) + np.cross(state.p, P)
+        return np.concatenate([L, P])
+
+    # -- fast path ------------------------------------------------------------------------
+    def step_flat(self, x, w, h, force_world=(0.0, 0.0, 0.0)) -> tuple:
+        """RKMK4 step on flat tuples (see the module docstring for the layout)."""
+        if self._Q is None:
+            return self._step_principal(x, w, h, force_world)
+        Q = self._Q
+        a = np.asarray(x, dtype=float)
+        ww = np.asarray(w, dtype=float)
+        xp = np.concatenate([(a[:9].reshape(3, 3) @ Q).ravel(), a[9:12], Q.T @ a[12:15], Q.T @ a[15:18]])
+        wp = np.concatenate([Q.T @ ww[:3], Q.T @ ww[3:]])
+        y = np.array(self._step_principal(tuple(xp.tolist()), tuple(wp.tolist()), h, force_world))
+        R = y[:9].reshape(3, 3) @ Q.T
+        # Q is orthonormal only to rounding and the same Q is applied every step, so its error
+        # would accumulate linearly; one Newton-Schulz step puts R back on SO(3).
+        R = R @ (1.5 * np.eye(3) - 0.5 * (R.T @ R))
+        out = np.concatenate([R.ravel(), y[9:12], Q @ y[12:15], Q @ y[15:18]])
+        return tuple(out.tolist())
+
+    def _step_principal(self, x, w, h, force_world) -> tuple:
+        """RKMK4 step with the body axes along the principal axes of inertia.
+
+        Classical RK4 tableau in the Munthe-Kaas form with the fewest commutators (Iserles,
+        Munthe-Kaas, Norsett, Zanna, Acta Numerica 2000, sec. 5.4), transposed to the body form
+        R' = R omega~ (so the commutator terms change sign):
+            Theta2 = h/2 u1,  Theta3 = h/2 u2 + h^2/8 u1 x u2,  Theta4 = h u3,
+            Theta  = h/6 (u1 + 2 u2 + 2 u3 + u4) + h^2/12 u1 x u4,   R1 = R exp(Theta),
+        with u_i the body angular velocity at stage i. Written out without helper calls: a
+        Python call costs as much as ten multiplications, and this runs at 1 kHz or more.
+        """
+        r00, r01, r02, r10, r11, r12, r20, r21, r22, px, py, pz, wx, wy, wz, bx, by, bz = x
+        tx, ty, tz, fx, fy, fz = w
+        m = self.mass
+        gx, gy, gz = self._g
+        # Euler's equations in principal axes: omega_x' = (J_y - J_z)/J_x omega_y omega_z + tau_x/J_x.
+        ex, ey, ez = self._euler
+        jx, jy, jz = self._Jd
+        ux, uy, uz = tx / jx, ty / jy, tz / jz
+        # World-frame constant acceleration (gravity + world force), body force per unit mass.
+        ax0 = gx + force_world[0] / m
+        ay0 = gy + force_world[1] / m
+        az0 = gz + force_world[2] / m
+        fx /= m
+        fy /= m
+        fz /= m
+        hh = 0.5 * h
+        h6 = h / 6.0
+        # World-frame velocity V = R v.
+        Vx = r00 * bx + r01 * by + r02 * bz
+        Vy = r10 * bx + r11 * by + r12 * bz
+        Vz = r20 * bx + r21 * by + r22 * bz
+
+        # Stage 1: Theta = 0.
+        d1x = ex * wy * wz + ux
+        d1y = ey * wz * wx + uy
+        d1z = ez * wx * wy + uz
+        A1x = ax0 + r00 * fx + r01 * fy + r02 * fz
+        A1y = ay0 + r10 * fx + r11 * fy + r12 * fz
+        A1z = az0 + r20 * fx + r21 * fy + r22 * fz
+        # Stage 2: Theta2 = h/2 u1.
+        o2x, o2y, o2z = wx + hh * d1x, wy + hh * d1y, wz + hh * d1z
+        d2x = ex * o2y * o2z + ux
+        d2y = ey * o2z * o2x + uy
+        d2z = ez * o2x * o2y + uz
+        qx, qy, qz = hh * wx, hh * wy, hh * wz
+        # A2 = a0 + R exp(Theta) f/m, exp(Theta) f by Rodrigues on the vector.
+        a, b = _exp_coeffs(qx * qx + qy * qy + qz * qz)
+        cx, cy, cz = qy * fz - qz * fy, qz * fx - qx * fz, qx * fy - qy * fx
+        sx = fx + a * cx + b * (qy * cz - qz * cy)
+        sy = fy + a * cy + b * (qz * cx - qx * cz)
+        sz = fz + a * cz + b * (qx * cy - qy * cx)
+        A2x = ax0 + r00 * sx + r01 * sy + r02 * sz
+        A2y = ay0 + r10 * sx + r11 * sy + r12 * sz
+        A2z = az0 + r20 * sx + r21 * sy + r22 * sz
+        # Stage 3: Theta3 = h/2 u2 + h^2/8 u1 x u2.
+        o3x, o3y, o3z = wx + hh * d2x, wy + hh * d2y, wz + hh * d2z
+        d3x = ex * o3y * o3z + ux
+        d3y = ey * o3z * o3x + uy
+        d3z = ez * o3x * o3y + uz
+        c = 0.125 * h * h
+        qx, qy, qz = hh * o2x + c * (wy * o2z - wz * o2y), hh * o2y + c * (wz * o2x - wx * o2z), hh * o2z + c * (wx * o2y - wy * o2x)
+        # A3 = a0 + R exp(Theta) f/m, exp(Theta) f by Rodrigues on the vector.
+        a, b = _exp_coeffs(qx * qx + qy * qy + qz * qz)
+        cx, cy, cz = qy * fz - qz * fy, qz * fx - qx * fz, qx * fy - qy * fx
+        sx = fx + a * cx + b * (qy * cz - qz * cy)
+        sy = fy + a * cy + b * (qz * cx - qx * cz)
+        sz = fz + a * cz + b * (qx * cy - qy * cx)
+        A3x = ax0 + r00 * sx + r01 * sy + r02 * sz
+        A3y = ay0 + r10 * sx + r11 * sy + r12 * sz
+        A3z = az0 + r20 * sx + r21 * sy + r22 * sz
+        # Stage 4: Theta4 = h u3.
+        o4x, o4y, o4z = wx + h * d3x, wy + h * d3y, wz + h * d3z
+        d4x = ex * o4y * o4z + ux
+        d4y = ey * o4z * o4x + uy
+        d4z = ez * o4x * o4y + uz
+        qx, qy, qz = h * o3x, h * o3y, h * o3z
+        # A4 = a0 + R exp(Theta) f/m, exp(Theta) f by Rodrigues on the vector.
+        a, b = _exp_coeffs(qx * qx + qy * qy + qz * qz)
+        cx, cy, cz = qy * fz - qz * fy, qz * fx - qx * fz, qx * fy - qy * fx
+        sx = fx + a * cx + b * (qy * cz - qz * cy)
+        sy = fy + a * cy + b * (qz * cx - qx * cz)
+        sz = fz + a * cz + b * (qx * cy - qy * cx)
+        A4x = ax0 + r00 * sx + r01 * sy + r02 * sz
+        A4y = ay0 + r10 * sx + r11 * sy + r12 * sz
+        A4z = az0 + r20 * sx + r21 * sy + r22 * sz
+
+        c = h * h / 12.0
+        qx = h6 * (wx + 2.0 * (o2x + o3x) + o4x) + c * (wy * o4z - wz * o4y)
+        qy = h6 * (wy + 2.0 * (o2y + o3y) + o4y) + c * (wz * o4x - wx * o4z)
+        qz = h6 * (wz + 2.0 * (o2z + o3z) + o4z) + c * (wx * o4y - wy * o4x)
+        nwx = wx + h6 * (d1x + 2.0 * (d2x + d3x) + d4x)
+        nwy = wy + h6 * (d1y + 2.0 * (d2y + d3y) + d4y)
+        nwz = wz + h6 * (d1z + 2.0 * (d2z + d3z) + d4z)
+        # Position: RK4 with the stage velocities V, V + h/2 A1, V + h/2 A2, V + h A3.
+        npx = px + h * (Vx + h6 * (A1x + A2x + A3x))
+        npy = py + h * (Vy + h6 * (A1y + A2y + A3y))
+        npz = pz + h * (Vz + h6 * (A1z + A2z + A3z))
+        dVx = h6 * (A1x + 2.0 * (A2x + A3x) + A4x)
+        dVy = h6 * (A1y + 2.0 * (A2y + A3y) + A4y)
+        dVz = h6 * (A1z + 2.0 * (A2z + A3z) + A4z)
+
+        # R exp(Theta), exp by Rodrigues: E = I + a Q + b Q^2 with Q^2 = q q^T - |q|^2 I.
+        a, b = _exp_coeffs(qx * qx + qy * qy + qz * qz)
+        bxy, bxz, byz = b * qx * qy, b * qx * qz, b * qy * qz
+        e00 = 1.0 - b * (qy * qy + qz * qz)
+        e11 = 1.0 - b * (qx * qx + qz * qz)
+        e22 = 1.0 - b * (qx * qx + qy * qy)
+        e01, e10 = bxy - a * qz, bxy + a * qz
+        e02, e20 = bxz + a * qy, bxz - a * qy
+        e12, e21 = byz - a * qx, byz + a * qx
+        n00 = r00 * e00 + r01 * e10 + r02 * e20
+        n01 = r00 * e01 + r01 * e11 + r02 * e21
+        n02 = r00 * e02 + r01 * e12 + r02 * e22
+        n10 = r10 * e00 + r11 * e10 + r12 * e20
+        n11 = r10 * e01 + r11 * e11 + r12 * e21
+        n12 = r10 * e02 + r11 * e12 + r12 * e22
+        n20 = r20 * e00 + r21 * e10 + r22 * e20
+        n21 = r20 * e01 + r21 * e11 + r22 * e21
+        n22 = r20 * e02 + r21 * e12 + r22 * e22
+        # New body velocity R1^T (V + dV) = E^T v + R1^T dV: E is orthonormal to rounding, whereas
+        # the slowly accumulated rounding of R would be applied twice per step (R^T R v).
+        nbx = e00 * bx + e10 * by + e20 * bz + n00 * dVx + n10 * dVy + n20 * dVz
+        nby = e01 * bx + e11 * by + e21 * bz + n01 * dVx + n11 * dVy + n21 * dVz
+        nbz = e02 * bx + e12 * by + e22 * bz + n02 * dVx + n12 * dVy + n22 * dVz
+        return (n00, n01, n02, n10, n11, n12, n20, n21, n22, npx, npy, npz, nwx, nwy, nwz, nbx, nby, nbz)
