@@ -1,0 +1,408 @@
+"""Pure MAVLink codec: telemetry -> VehicleState with sanity checks, commands -> packets.
+
+Wire conventions: world NED, body FRD, quaternion (w, x, y, z) rotating FRD vectors into NED.
+The state the controller gets is the paper's: R, p (world), omega, v (body; v = R^T dp/dt).
+
+`TelemetryDecoder.handle(msg, rx_time)` accepts only the configured flight controller's system
+and component, and rejects (and counts, in `rejected`) any sample that must not reach the
+controller: NaN/Inf, a quaternion whose norm is off by more than QUAT_NORM_TOL, absurd values,
+a duplicate or out-of-order timestamp, an unknown ODOMETRY frame, a failed estimator. Time
+going back by more than REBOOT_BACKSTEP_S means the flight controller rebooted: all held
+telemetry is dropped and the new clock accepted. An ODOMETRY reset_counter change (estimator
+reset) is counted and reported; the sample is accepted as the estimator's new best estimate.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
+
+from hexa_offboard.se3 import quat_to_rot
+
+QUAT_NORM_TOL = 1e-2  # |‖q‖ - 1| above this is rejected; below it q is normalised
+REBOOT_BACKSTEP_S = 1.0  # a timestamp this far back is a reboot, less is out of order
+MAX_POSITION_M = 1e5
+MAX_SPEED_M_S = 150.0
+MAX_RATE_RAD_S = 35.0  # about 2000 deg/s, the full scale of common gyros
+
+PX4_MAIN_MODE_OFFBOARD = 6
+ARDUPILOT_MODE_GUIDED = 4
+_ARMED = mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
+_CUSTOM = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+_NOT_AUTOPILOTS = {
+    mavlink2.MAV_TYPE_GCS,
+    mavlink2.MAV_TYPE_ONBOARD_CONTROLLER,
+    mavlink2.MAV_TYPE_GIMBAL,
+    mavlink2.MAV_TYPE_ADSB,
+    mavlink2.MAV_TYPE_CAMERA,
+}
+# ODOMETRY: pose frames whose z axis points down (gravity +z), and velocity frames.
+_POSE_FRAMES = {mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_LOCAL_FRD}
+# MAV_FRAME_BODY_NED (8) is, for velocities, defined as the same as BODY_FRD.
+_BODY_VELOCITY_FRAMES = {mavlink2.MAV_FRAME_BODY_FRD, mavlink2.MAV_FRAME_BODY_NED}
+_WORLD_VELOCITY_FRAMES = {mavlink2.MAV_FRAME_LOCAL_NED, mavlink2.MAV_FRAME_LOCAL_FRD}
+
+REJECT_REASONS = (
+    "foreign",  # another system or component (GCS, other vehicles): ignored
+    "before_fc",  # telemetry before the flight controller's first heartbeat
+    "nonfinite",
+    "bad_quaternion",
+    "out_of_range",
+    "duplicate",
+    "out_of_order",
+    "bad_frame",
+    "estimator_failed",
+)
+
+
+@dataclass(frozen=True, eq=False)
+class VehicleState:
+    R: np.ndarray  # body FRD -> world NED
+    p: np.ndarray  # m, world NED
+    omega: np.ndarray  # rad/s, body
+    v: np.ndarray  # m/s, body (R^T of the NED velocity)
+    fc_time: float  # s, the flight controller's clock (time since its boot)
+    rx_time: float  # s, local monotonic receive time of the oldest part of this state
+    reset_counter: int = 0
+
+    def age(self, now: float) -> float:
+        return now - self.rx_time
+
+    def rigid_body(self):
+        from hexa_offboard.dynamics import RigidBodyState
+
+        return RigidBodyState(R=self.R, p=self.p, omega=self.omega, v=self.v)
+
+
+@dataclass(frozen=True)
+class Heartbeat:
+    """What the service needs from the flight controller's HEARTBEAT."""
+
+    rx_time: float
+    autopilot: int
+    vehicle_type: int
+    base_mode: int
+    custom_mode: int
+    system_status: int
+
+    @property
+    def armed(self) -> bool:
+        return bool(self.base_mode & _ARMED)
+
+    @property
+    def offboard(self) -> bool:
+        """In the mode that takes our commands: PX4 OFFBOARD (main mode in bits 16-23 = 6), or
+        ArduPilot GUIDED (custom mode 4)."""
+        if self.autopilot == mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA:
+            return self.custom_mode == ARDUPILOT_MODE_GUIDED
+        return bool(self.base_mode & _CUSTOM) and ((self.custom_mode >> 16) & 0xFF) == PX4_MAIN_MODE_OFFBOARD
+
+    def mode_name(self) -> str:
+        if self.autopilot == mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA:
+            return f"custom mode {self.custom_mode}"
+        main = (self.custom_mode >> 16) & 0xFF
+        names = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED", 8: "RATTITUDE"}
+        return names.get(main, f"main mode {main}")
+
+
+@dataclass(frozen=True)
+class Event:
+    """What handle() found: kind is heartbeat, state, ack, statustext, fc_reboot, estimator_reset."""
+
+    kind: str
+    data: object = None
+
+
+@dataclass
+class _Sample:
+    t: float
+    rx: float
+    a: np.ndarray  # attitude: R; position: p
+    b: np.ndarray  # attitude: omega; position: NED velocity
+
+
+class TelemetryDecoder:
+    def __init__(
+        self,
+        source: str = "attitude_position",
+        fc_system_id: int | None = None,
+        fc_component_id: int = 1,
+        max_skew_s: float = 0.05,
+    ):
+        if source not in ("attitude_position", "odometry"):
+            raise ValueError(f"unknown telemetry source {source!r}")
+        self.source = source
+        self.fc_system_id = fc_system_id
+        self.fc_component_id = fc_component_id
+        self.max_skew_s = max_skew_s
+        self.fc_known = fc_system_id is not None
+        self.rejected = dict.fromkeys(REJECT_REASONS, 0)
+        self.accepted = 0
+        self.reboots = 0
+        self.estimator_resets = 0
+        self.latest: VehicleState | None = None
+        self.heartbeat: Heartbeat | None = None
+        self._last_t: dict[str, float] = {}
+        self._att: _Sample | None = None
+        self._pos: _Sample | None = None
+        self._reset_counter: int | None = None
+
+    # -- dispatch -------------------------------------------------------------------------
+    def handle(self, msg, rx_time: float) -> Event | None:
+        name = msg.get_type()
+        src_sys, src_comp = msg.get_srcSystem(), msg.get_srcComponent()
+        if not self.fc_known:
+            if name == "HEARTBEAT" and msg.autopilot != mavlink2.MAV_AUTOPILOT_INVALID and msg.type not in _NOT_AUTOPILOTS:
+                self.fc_system_id, self.fc_component_id, self.fc_known = src_sys, src_comp, True
+            else:
+                self.rejected["before_fc" if name in _TELEMETRY else "foreign"] += 1
+                return None
+        if src_sys != self.fc_system_id or src_comp != self.fc_component_id:
+            self.rejected["foreign"] += 1
+            return None
+        handler = _HANDLERS.get(name)
+        return handler(self, msg, rx_time) if handler is not None else None
+
+    def _reject(self, reason: str) -> None:
+        self.rejected[reason] += 1
+        return None
+
+    def _check_time(self, stream: str, t: float):
+        """None if the timestamp is usable, else the rejection reason; detects reboots."""
+        last = self._last_t.get(stream)
+        if last is not None:
+            if t == last:
+                return "duplicate"
+            if t < last:
+                if last - t <= REBOOT_BACKSTEP_S:
+                    return "out_of_order"
+                self._reboot()
+                self._last_t[stream] = t
+                return "reboot"
+        self._last_t[stream] = t
+        return None
+
+    def _reboot(self) -> None:
+        self.reboots += 1
+        self._last_t.clear()
+        self._att = self._pos = None
+        self.latest = None
+        self._reset_counter = None
+
+    # -- messages -------------------------------------------------------------------------
+    def _heartbeat(self, m, rx_time):
+        hb = Heartbeat(rx_time, m.autopilot, m.type, m.base_mode, m.custom_mode, m.system_status)
+        self.heartbeat = hb
+        return Event("heartbeat", hb)
+
+    def _attitude(self, m, rx_time):
+        if self.source != "attitude_position":
+            return None
+        q = (m.q1, m.q2, m.q3, m.q4)
+        w = (m.rollspeed, m.pitchspeed, m.yawspeed)
+        bad = _check_quat_rates(q, w)
+        if bad:
+            return self._reject(bad)
+        t = m.time_boot_ms * 1e-3
+        verdict = self._check_time("attitude", t)
+        if verdict not in (None, "reboot"):
+            return self._reject(verdict)
+        self._att = _Sample(t, rx_time, quat_to_rot(q), np.array(w, dtype=float))
+        return self._combine(verdict)
+
+    def _position(self, m, rx_time):
+        if self.source != "attitude_position":
+            return None
+        p = (m.x, m.y, m.z)
+        v = (m.vx, m.vy, m.vz)
+        bad = _check_position_velocity(p, v)
+        if bad:
+            return self._reject(bad)
+        t = m.time_boot_ms * 1e-3
+        verdict = self._check_time("position", t)
+        if verdict not in (None, "reboot"):
+            return self._reject(verdict)
+        self._pos = _Sample(t, rx_time, np.array(p, dtype=float), np.array(v, dtype=float))
+        return self._combine(verdict)
+
+    def _combine(self, verdict):
+        if verdict == "reboot":
+            return Event("fc_reboot")
+        att, pos = self._att, self._pos
+        if att is None or pos is None or abs(att.t - pos.t) > self.max_skew_s:
+            return None
+        R = att.a
+        dt = att.t - pos.t
+        # Bring the position to the attitude's time when it is the older part (at most max_skew).
+        p = pos.a + pos.b * dt if dt > 0.0 else pos.a
+        state = VehicleState(R, p, att.b, R.T @ pos.b, max(att.t, pos.t), min(att.rx, pos.rx))
+        return self._accept(state)
+
+    def _odometry(self, m, rx_time):
+        if self.source != "odometry":
+            return None
+        q = tuple(m.q)
+        w = (m.rollspeed, m.pitchspeed, m.yawspeed)
+        p = (m.x, m.y, m.z)
+        vel = (m.vx, m.vy, m.vz)
+        bad = _check_quat_rates(q, w) or _check_position_velocity(p, vel)
+        if bad:
+            return self._reject(bad)
+        if m.frame_id not in _POSE_FRAMES:
+            return self._reject("bad_frame")
+        if m.child_frame_id in _BODY_VELOCITY_FRAMES:
+            body_velocity = True
+        elif m.child_frame_id in _WORLD_VELOCITY_FRAMES:
+            body_velocity = False
+        else:
+            return self._reject("bad_frame")
+        if m.quality == -1:
+            return self._reject("estimator_failed")
+        verdict = self._check_time("odometry", m.time_usec * 1e-6)
+        if verdict not in (None, "reboot"):
+            return self._reject(verdict)
+        R = quat_to_rot(q)
+        v = np.array(vel, dtype=float)
+        state = VehicleState(R, np.array(p, dtype=float), np.array(w, dtype=float), v if body_velocity else R.T @ v, m.time_usec * 1e-6, rx_time, m.reset_counter)
+        reset = self._reset_counter is not None and m.reset_counter != self._reset_counter
+        self._reset_counter = m.reset_counter
+        event = self._accept(state)
+        if verdict == "reboot":
+            return Event("fc_reboot", state)
+        if reset:
+            self.estimator_resets += 1
+            return Event("estimator_reset", state)
+        return event
+
+    def _accept(self, state: VehicleState) -> Event:
+        self.accepted += 1
+        self.latest = state
+        return Event("state", state)
+
+    def _ack(self, m, rx_time):
+        return Event("ack", (m.command, m.result))
+
+    def _statustext(self, m, rx_time):
+        text = m.text.decode("utf-8", "replace") if isinstance(m.text, bytes) else str(m.text)
+        return Event("statustext", (m.severity, text))
+
+
+_HANDLERS = {
+    "HEARTBEAT": TelemetryDecoder._heartbeat,
+    "ATTITUDE_QUATERNION": TelemetryDecoder._attitude,
+    "LOCAL_POSITION_NED": TelemetryDecoder._position,
+    "ODOMETRY": TelemetryDecoder._odometry,
+    "COMMAND_ACK": TelemetryDecoder._ack,
+    "STATUSTEXT": TelemetryDecoder._statustext,
+}
+_TELEMETRY = {"ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "ODOMETRY"}
+
+
+def _finite(values) -> bool:
+    return all(math.isfinite(x) for x in values)
+
+
+def _check_quat_rates(q, w):
+    if not (_finite(q) and _finite(w)):
+        return "nonfinite"
+    n = math.sqrt(sum(x * x for x in q))
+    if abs(n - 1.0) > QUAT_NORM_TOL:
+        return "bad_quaternion"
+    if max(abs(x) for x in w) > MAX_RATE_RAD_S:
+        return "out_of_range"
+    return None
+
+
+def _check_position_velocity(p, v):
+    if not (_finite(p) and _finite(v)):
+        return "nonfinite"
+    if max(abs(x) for x in p) > MAX_POSITION_M or math.sqrt(sum(x * x for x in v)) > MAX_SPEED_M_S:
+        return "out_of_range"
+    return None
+
+
+# ------------------------------------------------------------------------------ commands
+
+ACTUATOR_MESSAGES = ("set_actuator_control_target", "do_set_actuator")
+SACT_CHANNELS = 8
+DO_SET_ACTUATOR_CHANNELS = 6
+
+
+class Encoder:
+    """Packs the service's outgoing messages. Message objects are reused (packing is the cost
+    that matters at 500 Hz); each pack advances the sequence number."""
+
+    def __init__(self, mav, target_system: int, target_component: int, actuator_message="set_actuator_control_target", group: int = 0, set_index: int = 0):
+        if actuator_message not in ACTUATOR_MESSAGES:
+            raise ValueError(f"unknown actuator message {actuator_message!r}")
+        self.mav = mav
+        self.target_system = target_system
+        self.target_component = target_component
+        self.actuator_message = actuator_message
+        self.channels = SACT_CHANNELS if actuator_message == "set_actuator_control_target" else DO_SET_ACTUATOR_CHANNELS
+        self._sact = mavlink2.MAVLink_set_actuator_control_target_message(0, group, target_system, target_component, [0.0] * 8)
+        self._set_index = float(set_index)
+        self._hb = mavlink2.MAVLink_heartbeat_message(
+            mavlink2.MAV_TYPE_ONBOARD_CONTROLLER, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, mavlink2.MAV_STATE_ACTIVE, 3
+        )
+
+    def _pack(self, msg) -> bytes:
+        buf = msg.pack(self.mav)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        return buf
+
+    def actuators(self, time_usec: int, commands) -> bytes:
+        """One per-motor message: commands[i] in [-1, 1] drives motor i+1."""
+        n = len(commands)
+        if n > self.channels:
+            raise ValueError(f"{self.actuator_message} carries at most {self.channels} motors, got {n}")
+        if self.actuator_message == "set_actuator_control_target":
+            m = self._sact
+            m.time_usec = int(time_usec)
+            m.controls = [float(c) for c in commands] + [0.0] * (SACT_CHANNELS - n)
+            return self._pack(m)
+        # NaN leaves an actuator unchanged: the slots we do not drive.
+        p = [float(c) for c in commands] + [math.nan] * (DO_SET_ACTUATOR_CHANNELS - n)
+        return self.command_long(mavlink2.MAV_CMD_DO_SET_ACTUATOR, *p, self._set_index)
+
+    def command_long(self, command: int, *params: float, confirmation: int = 0) -> bytes:
+        p = list(params) + [0.0] * (7 - len(params))
+        msg = mavlink2.MAVLink_command_long_message(self.target_system, self.target_component, command, confirmation, *p)
+        return self._pack(msg)
+
+    def heartbeat(self, system_status: int = mavlink2.MAV_STATE_ACTIVE) -> bytes:
+        self._hb.system_status = system_status
+        return self._pack(self._hb)
+
+    def set_message_interval(self, message_id: int, rate_hz: float) -> bytes:
+        interval_us = -1.0 if rate_hz <= 0 else 1e6 / rate_hz
+        return self.command_long(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, float(message_id), interval_us)
+
+    def set_mode_offboard(self) -> bytes:
+        return self.command_long(mavlink2.MAV_CMD_DO_SET_MODE, float(_CUSTOM), float(PX4_MAIN_MODE_OFFBOARD))
+
+    def arm(self, arm: bool = True) -> bytes:
+        return self.command_long(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if arm else 0.0)
+
+
+def telemetry_message_ids(source: str) -> tuple[int, ...]:
+    if source == "odometry":
+        return (mavlink2.MAVLINK_MSG_ID_ODOMETRY,)
+    return (mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED)
+
+
+ACK_ACCEPTED = mavlink2.MAV_RESULT_ACCEPTED
+ACK_IN_PROGRESS = mavlink2.MAV_RESULT_IN_PROGRESS
+
+
+def ack_name(result: int) -> str:
+    entry = mavlink2.enums["MAV_RESULT"].get(result)
+    return entry.name if entry is not None else f"result {result}"
+
+
+def command_name(command: int) -> str:
+    entry = mavlink2.enums["MAV_CMD"].get(command)
+    return entry.name if entry is not None else f"command {command}"

@@ -1,0 +1,379 @@
+"""Connection strings and the asyncio transports that carry MAVLink bytes.
+
+    udpin:HOST:PORT    listen on HOST:PORT; replies go to the flight controller's address
+                       (udp:HOST:PORT is accepted as a synonym, as in pymavlink)
+    udpout:HOST:PORT   send to HOST:PORT from an ephemeral port, receive its replies
+    tcp:HOST:PORT      connect to a TCP server; reconnects after a drop
+    DEVICE,BAUD        a serial port, e.g. /dev/ttyACM0,921600 (raw termios; no pyserial needed)
+
+Transports never block the event loop and never queue stale packets without bound: a packet
+that cannot be sent now is dropped and counted, because a late actuator command is worse than
+none. Every received chunk goes to `on_data(data, addr, rx_time)` with `rx_time` from
+time.monotonic(); `datagram=True` tells the receiver that a chunk holds whole frames.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import errno
+import os
+import socket
+import time
+from dataclasses import dataclass, field
+
+from hexa_offboard.errors import ConfigError, HexaError
+
+KINDS = ("udpin", "udpout", "tcp", "serial")
+MAX_PENDING_BYTES = 4096  # stream transports: drop rather than queue more than this
+TCP_RECONNECT_S = 1.0
+
+
+@dataclass(frozen=True)
+class Endpoint:
+    kind: str  # one of KINDS
+    text: str  # as the user wrote it
+    host: str = ""
+    port: int = 0
+    device: str = ""
+    baud: int = 0
+
+    @property
+    def datagram(self) -> bool:
+        return self.kind in ("udpin", "udpout")
+
+    def describe(self) -> str:
+        if self.kind == "serial":
+            return f"serial {self.device} at {self.baud} baud"
+        verb = {"udpin": "listening on UDP", "udpout": "sending to UDP", "tcp": "TCP to"}[self.kind]
+        return f"{verb} {self.host}:{self.port}"
+
+
+def parse_connection(text, source: str | None = None, key: str | None = None) -> Endpoint:
+    """Parse a pymavlink-style connection string; ConfigError naming `key` if it is malformed."""
+
+    def bad(reason):
+        return ConfigError(
+            f"{reason} in connection string {text!r} (expected udpin:HOST:PORT, udpout:HOST:PORT, "
+            "tcp:HOST:PORT or DEVICE,BAUD)",
+            source=source,
+            key=key,
+        )
+
+    if not isinstance(text, str) or not text.strip():
+        raise bad("empty or not a string")
+    text = text.strip()
+    scheme, sep, rest = text.partition(":")
+    if sep and scheme in ("udpin", "udp", "udpout", "tcp"):
+        host, sep2, port_text = rest.rpartition(":")
+        if not sep2 or not host:
+            raise bad("missing HOST or PORT")
+        if host.startswith("[") and host.endswith("]"):
+            host = host[1:-1]  # [::1]:14540
+        try:
+            port = int(port_text)
+        except ValueError:
+            raise bad(f"port {port_text!r} is not a number") from None
+        if not 0 <= port <= 65535 or (port == 0 and scheme != "udpin"):
+            raise bad(f"port {port} out of range")
+        kind = "udpin" if scheme == "udp" else scheme
+        return Endpoint(kind, text, host=host, port=port)
+    device, sep, baud_text = text.rpartition(",")
+    if sep and device and not text.startswith(("udp", "tcp")):
+        try:
+            baud = int(baud_text)
+        except ValueError:
+            raise bad(f"baud rate {baud_text!r} is not a number") from None
+        if _baud_constant(baud) is None:
+            raise bad(f"baud rate {baud} is not supported by this system's termios")
+        return Endpoint("serial", text, device=device, baud=baud)
+    raise bad("unknown form")
+
+
+def _baud_constant(baud: int):
+    import termios
+
+    return getattr(termios, f"B{baud}", None) if baud > 0 else None
+
+
+@dataclass
+class LinkCounters:
+    rx_chunks: int = 0
+    rx_bytes: int = 0
+    tx_packets: int = 0
+    tx_bytes: int = 0
+    tx_dropped: int = 0  # could not be sent now (no peer yet, not connected, buffer full)
+    tx_errors: int = 0  # the OS refused (e.g. ICMP port unreachable)
+    reconnects: int = 0
+    last_error: str = field(default="")
+
+
+class Link:
+    """Base class: an open transport. Subclasses fill in open/send/close."""
+
+    def __init__(self, endpoint: Endpoint, on_data):
+        self.endpoint = endpoint
+        self.on_data = on_data
+        self.counters = LinkCounters()
+        self.closed = False
+
+    async def open(self) -> "Link":
+        raise NotImplementedError
+
+    def send(self, data: bytes) -> bool:
+        raise NotImplementedError
+
+    def set_peer(self, addr) -> None:
+        """Where replies go (only meaningful for udpin)."""
+
+    def close(self) -> None:
+        self.closed = True
+
+    def _deliver(self, data: bytes, addr) -> None:
+        c = self.counters
+        c.rx_chunks += 1
+        c.rx_bytes += len(data)
+        self.on_data(data, addr, time.monotonic())
+
+
+async def open_link(endpoint: Endpoint, on_data) -> Link:
+    """Open the transport for `endpoint`; HexaError (exit 1) with the OS's reason if it fails."""
+    cls = {"udpin": UdpLink, "udpout": UdpLink, "tcp": TcpLink, "serial": SerialLink}[endpoint.kind]
+    link = cls(endpoint, on_data)
+    try:
+        return await link.open()
+    except OSError as exc:
+        raise HexaError(f"cannot open link {endpoint.text!r} ({endpoint.describe()}): {exc.strerror or exc}") from None
+
+
+# ----------------------------------------------------------------------------------- UDP
+
+
+class _UdpProtocol(asyncio.DatagramProtocol):
+    def __init__(self, link: "UdpLink"):
+        self.link = link
+
+    def datagram_received(self, data, addr):
+        self.link._deliver(data, addr)
+
+    def error_received(self, exc):
+        self.link.counters.tx_errors += 1
+        self.link.counters.last_error = str(exc)
+
+
+class UdpLink(Link):
+    def __init__(self, endpoint, on_data):
+        super().__init__(endpoint, on_data)
+        self.transport = None
+        self.peer = None if endpoint.kind == "udpin" else (endpoint.host, endpoint.port)
+
+    async def open(self):
+        loop = asyncio.get_running_loop()
+        ep = self.endpoint
+        if ep.kind == "udpin":
+            kw = {"local_addr": (ep.host, ep.port)}
+        else:
+            kw = {"remote_addr": (ep.host, ep.port)}
+        self.transport, _ = await loop.create_datagram_endpoint(lambda: _UdpProtocol(self), **kw)
+        return self
+
+    @property
+    def local_address(self):
+        return self.transport.get_extra_info("sockname") if self.transport else None
+
+    def set_peer(self, addr):
+        if self.endpoint.kind == "udpin":
+            self.peer = addr
+
+    def send(self, data):
+        c = self.counters
+        if self.transport is None or self.closed or self.peer is None:
+            c.tx_dropped += 1
+            return False
+        if self.transport.get_write_buffer_size() > MAX_PENDING_BYTES:
+            c.tx_dropped += 1
+            return False
+        if self.endpoint.kind == "udpin":
+            self.transport.sendto(data, self.peer)
+        else:
+            self.transport.sendto(data)
+        c.tx_packets += 1
+        c.tx_bytes += len(data)
+        return True
+
+    def close(self):
+        super().close()
+        if self.transport is not None:
+            self.transport.close()
+
+
+# ----------------------------------------------------------------------------------- TCP
+
+
+class _TcpProtocol(asyncio.Protocol):
+    def __init__(self, link: "TcpLink"):
+        self.link = link
+
+    def data_received(self, data):
+        self.link._deliver(data, self.link.peer)
+
+    def connection_lost(self, exc):
+        self.link._lost(exc)
+
+
+class TcpLink(Link):
+    def __init__(self, endpoint, on_data):
+        super().__init__(endpoint, on_data)
+        self.transport = None
+        self.peer = (endpoint.host, endpoint.port)
+        self._reconnect_task = None
+
+    async def open(self):
+        await self._connect()
+        return self
+
+    async def _connect(self):
+        loop = asyncio.get_running_loop()
+        self.transport, _ = await loop.create_connection(lambda: _TcpProtocol(self), self.endpoint.host, self.endpoint.port)
+        sock = self.transport.get_extra_info("socket")
+        if sock is not None:
+            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)  # a command must not wait for Nagle
+
+    def _lost(self, exc):
+        self.transport = None
+        if exc is not None:
+            self.counters.last_error = str(exc)
+        if not self.closed and self._reconnect_task is None:
+            self._reconnect_task = asyncio.get_running_loop().create_task(self._reconnect())
+
+    async def _reconnect(self):
+        try:
+            while not self.closed and self.transport is None:
+                await asyncio.sleep(TCP_RECONNECT_S)
+                try:
+                    await self._connect()
+                    self.counters.reconnects += 1
+                except OSError as exc:
+                    self.counters.last_error = str(exc)
+        finally:
+            self._reconnect_task = None
+
+    def send(self, data):
+        c = self.counters
+        t = self.transport
+        if t is None or self.closed or t.get_write_buffer_size() > MAX_PENDING_BYTES:
+            c.tx_dropped += 1
+            return False
+        t.write(data)
+        c.tx_packets += 1
+        c.tx_bytes += len(data)
+        return True
+
+    def close(self):
+        super().close()
+        if self._reconnect_task is not None:
+            self._reconnect_task.cancel()
+        if self.transport is not None:
+            self.transport.close()
+
+
+# -------------------------------------------------------------------------------- serial
+
+
+class SerialLink(Link):
+    """A tty in raw mode, 8N1, no flow control, read and written non-blocking from the loop."""
+
+    def __init__(self, endpoint, on_data):
+        super().__init__(endpoint, on_data)
+        self.fd = -1
+        self.peer = endpoint.device
+        self._pending = bytearray()
+        self._writer_armed = False
+
+    async def open(self):
+        import termios
+        import tty
+
+        fd = os.open(self.endpoint.device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        try:
+            tty.setraw(fd)
+            attrs = termios.tcgetattr(fd)
+            speed = _baud_constant(self.endpoint.baud)
+            attrs[4] = attrs[5] = speed  # ispeed, ospeed
+            attrs[2] = (attrs[2] & ~(termios.CRTSCTS | termios.CSTOPB | termios.PARENB)) | termios.CLOCAL | termios.CREAD
+            termios.tcsetattr(fd, termios.TCSANOW, attrs)
+        except termios.error as exc:
+            os.close(fd)
+            raise HexaError(f"cannot configure serial port {self.endpoint.device}: {exc}") from None
+        self.fd = fd
+        asyncio.get_running_loop().add_reader(fd, self._readable)
+        return self
+
+    def _readable(self):
+        try:
+            data = os.read(self.fd, 4096)
+        except BlockingIOError:
+            return
+        except OSError as exc:  # device unplugged: stop reading; the service sees silence
+            self.counters.last_error = str(exc)
+            self._detach()
+            return
+        if data:
+            self._deliver(data, self.peer)
+
+    def send(self, data):
+        c = self.counters
+        if self.fd < 0 or self.closed:
+            c.tx_dropped += 1
+            return False
+        if self._pending:
+            if len(self._pending) + len(data) > MAX_PENDING_BYTES:
+                c.tx_dropped += 1
+                return False
+            self._pending += data
+        else:
+            try:
+                n = os.write(self.fd, data)
+            except BlockingIOError:
+                n = 0
+            except OSError as exc:
+                c.tx_errors += 1
+                c.last_error = str(exc)
+                return False
+            if n < len(data):
+                self._pending += data[n:]  # finish this frame later: a torn frame is garbage
+        if self._pending and not self._writer_armed:
+            asyncio.get_running_loop().add_writer(self.fd, self._writable)
+            self._writer_armed = True
+        c.tx_packets += 1
+        c.tx_bytes += len(data)
+        return True
+
+    def _writable(self):
+        try:
+            n = os.write(self.fd, self._pending)
+        except BlockingIOError:
+            return
+        except OSError as exc:
+            if exc.errno != errno.EINTR:
+                self.counters.tx_errors += 1
+                self.counters.last_error = str(exc)
+                self._pending.clear()
+            n = 0
+        del self._pending[:n]
+        if not self._pending:
+            asyncio.get_running_loop().remove_writer(self.fd)
+            self._writer_armed = False
+
+    def _detach(self):
+        if self.fd >= 0:
+            loop = asyncio.get_running_loop()
+            loop.remove_reader(self.fd)
+            if self._writer_armed:
+                loop.remove_writer(self.fd)
+                self._writer_armed = False
+            os.close(self.fd)
+            self.fd = -1
+
+    def close(self):
+        super().close()
+        self._detach()
