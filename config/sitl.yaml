@@ -1,0 +1,45 @@
+# Software-in-the-loop deployment: the simulator stands in for the vehicle and its flight
+# controller. `hexa-offboard sim` reads `airframe` and `simulator` (docs/simulator.md);
+# the service reads its own sections of this file.
+airframe: airframes/tilted_hex_1p5kg.yaml   # relative to this file's folder
+
+simulator:
+  system_id: 1
+  component_id: 1
+  physics_rate: 1000            # Hz, rigid-body integration (RKMK4)
+  motor_time_constant: 0.02     # s, first-order lag from command to thrust
+  ground_friction: 0.6          # Coulomb coefficient of the ground contact
+  status_interval: 5.0          # s between the one-line status prints
+  pacing:
+    mode: realtime              # realtime | lockstep
+    speed: 1.0                  # realtime: simulated seconds per wall-clock second
+    lockstep_step: 0.004        # lockstep: simulated seconds per datagram on lockstep_link
+    lockstep_link: companion
+  links:                        # like PX4 SITL's onboard and GCS MAVLink instances
+    companion:
+      bind: 127.0.0.1:14580
+      send_to: 127.0.0.1:14540  # the service: udpin:127.0.0.1:14540
+    gcs:
+      bind: 127.0.0.1:18570
+      send_to: 127.0.0.1:14550  # QGroundControl / MAVProxy
+      streams: {ATTITUDE_QUATERNION: 10, LOCAL_POSITION_NED: 5, ODOMETRY: 0, HIGHRES_IMU: 0}
+  streams:                      # Hz on every link unless the link says otherwise; 0 = off
+    HEARTBEAT: 1
+    SYS_STATUS: 1
+    EXTENDED_SYS_STATE: 1
+    ATTITUDE_QUATERNION: 50
+    LOCAL_POSITION_NED: 30
+    ODOMETRY: 30
+    HIGHRES_IMU: 50
+    ACTUATOR_OUTPUT_STATUS: 10
+  params:                       # initial values of the parameters served over MAVLink
+    COM_OF_LOSS_T: 1.0          # s without setpoints before the offboard-loss failsafe
+    COM_OBL_ACT: 0              # 0: AUTO.LAND, 1: AUTO.LOITER
+    COM_DISARM_LAND: 2.0        # s on the ground in AUTO.LAND before disarming
+    MPC_LAND_SPEED: 0.7         # m/s
+  faults:                       # all seeded: the same seed gives the same losses and noise
+    seed: 1
+    rx: {loss: 0.0, latency: 0.0, jitter: 0.0}   # towards the simulator (s, simulated time)
+    tx: {loss: 0.0, latency: 0.0, jitter: 0.0}   # from the simulator
+    noise: {gyro: 0.0, accel: 0.0, attitude: 0.0, position: 0.0, velocity: 0.0}
+  events: []                    # e.g. - {type: impulse, at: 10, force: [0, 3, 0], duration: 0.1}

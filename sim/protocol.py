@@ -1,0 +1,250 @@
+"""Incoming MAVLink messages -> autopilot actions and replies (pure; called by SimCore).
+
+Every COMMAND_LONG / COMMAND_INT addressed to us gets exactly one COMMAND_ACK. Messages for
+another system or component are dropped and counted (rx_foreign); well-formed messages with
+absurd values (non-finite, out of range) are dropped and counted (rx_rejected).
+"""
+
+from __future__ import annotations
+
+import math
+
+from pymavlink.dialects.v20 import common as mav
+
+from sim import telemetry
+from sim.telemetry import STREAM_NAMES
+
+R = mav  # result codes: R.MAV_RESULT_*
+
+
+def handle_message(core, link, msg) -> None:
+    kind = msg.get_type()
+    handler = _HANDLERS.get(kind)
+    if handler is None:
+        core.counters.rx_messages += 1  # valid MAVLink we simply do not act on (HEARTBEAT-like)
+        return
+    if not _addressed_to_us(core, msg):
+        core.counters.rx_foreign += 1
+        return
+    core.counters.rx_messages += 1
+    handler(core, link, msg)
+
+
+def _addressed_to_us(core, msg) -> bool:
+    ts = getattr(msg, "target_system", None)
+    if ts is not None and ts not in (0, core.cfg.system_id):
+        return False
+    tc = getattr(msg, "target_component", None)
+    return tc is None or tc in (0, core.cfg.component_id)
+
+
+def _ack(core, link, msg, command: int, result: int) -> None:
+    core.send(
+        link.name,
+        link.encoder.command_ack_encode(command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()),
+    )
+
+
+# -- commands ------------------------------------------------------------------------------
+
+
+def _command_long(core, link, msg) -> None:
+    params = [msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6, msg.param7]
+    _answer(core, link, msg, params)
+
+
+def _command_int(core, link, msg) -> None:
+    # COMMAND_INT carries params 5 and 6 as integers x, y (used as they are) and param 7 as z.
+    params = [msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x), float(msg.y), msg.z]
+    _answer(core, link, msg, params)
+
+
+def _answer(core, link, msg, params: list) -> None:
+    """Run the command, ack it, then send what it asked for (PX4 acks first)."""
+    fn = _COMMANDS.get(msg.command)
+    replies: list = []
+    result = R.MAV_RESULT_UNSUPPORTED if fn is None else fn(core, link, params, replies)
+    _ack(core, link, msg, msg.command, result)
+    for build in replies:
+        core.send(link.name, build(core, link.encoder))
+
+
+def _cmd_arm(core, link, p, replies) -> int:
+    if not (math.isfinite(p[0]) and math.isfinite(p[1])):
+        return R.MAV_RESULT_DENIED
+    return core.autopilot.command_arm(core.time, p[0], p[1], core.vehicle.landed)
+
+
+def _cmd_set_mode(core, link, p, replies) -> int:
+    if not all(math.isfinite(x) for x in p[:3]) or p[1] != int(p[1]) or p[2] != int(p[2]):
+        return R.MAV_RESULT_DENIED
+    return core.autopilot.command_set_mode(core.time, p[0], int(p[1]), int(p[2]))
+
+
+def _cmd_nav_land(core, link, p, replies) -> int:
+    return core.autopilot.command_set_mode(core.time, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 4, 6)
+
+
+def _cmd_set_actuator(core, link, p, replies) -> int:
+    """MAV_CMD_DO_SET_ACTUATOR: params 1-6 = actuators 6k+1..6k+6 of set k = param 7; NaN = unchanged."""
+    values, index = p[:6], p[6]
+    if not math.isfinite(index) or index < 0 or index != int(index):
+        return R.MAV_RESULT_DENIED
+    if any(not math.isnan(v) and not (math.isfinite(v) and -1.0 <= v <= 1.0) for v in values):
+        return R.MAV_RESULT_DENIED
+    n = core.vehicle.n
+    first = 6 * int(index)
+    if first >= n:
+        return R.MAV_RESULT_DENIED
+    commands = [math.nan] * n
+    for i, value in enumerate(values):
+        if first + i < n:
+            commands[first + i] = value
+    core.autopilot.on_setpoint(core.time, commands, replace_nan=True)
+    return R.MAV_RESULT_ACCEPTED
+
+
+def _stream_for(msg_id: float) -> str | None:
+    if not math.isfinite(msg_id) or msg_id != int(msg_id):
+        return None
+    return STREAM_NAMES.get(int(msg_id))
+
+
+def _cmd_set_message_interval(core, link, p, replies) -> int:
+    name = _stream_for(p[0])
+    interval_us = p[1]
+    if name is None or not math.isfinite(interval_us) or interval_us < -1:
+        return R.MAV_RESULT_DENIED
+    if interval_us == -1:
+        interval = math.inf
+    elif interval_us == 0:
+        interval = link.default_interval[name]
+    else:
+        interval = max(interval_us * 1e-6, core.dt)  # at most once per physics step
+    link.set_interval(name, interval, core.time)
+    return R.MAV_RESULT_ACCEPTED
+
+
+def _cmd_get_message_interval(core, link, p, replies) -> int:
+    name = _stream_for(p[0])
+    if name is None:
+        msg_id = int(p[0]) if math.isfinite(p[0]) else 0
+        replies.append(lambda core, m: m.message_interval_encode(msg_id & 0xFFFF, 0))  # 0: not available
+        return R.MAV_RESULT_ACCEPTED
+    interval_us = link.interval_us(name)
+    replies.append(lambda core, m: m.message_interval_encode(int(p[0]), interval_us))
+    return R.MAV_RESULT_ACCEPTED
+
+
+def _cmd_request_message(core, link, p, replies) -> int:
+    if not math.isfinite(p[0]) or p[0] != int(p[0]):
+        return R.MAV_RESULT_DENIED
+    msg_id = int(p[0])
+    if msg_id == mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
+        replies.append(telemetry.autopilot_version)
+        return R.MAV_RESULT_ACCEPTED
+    name = STREAM_NAMES.get(msg_id)
+    if name is None:
+        return R.MAV_RESULT_DENIED
+    replies.append(telemetry.BUILDERS[name])
+    return R.MAV_RESULT_ACCEPTED
+
+
+def _cmd_request_capabilities(core, link, p, replies) -> int:
+    if p[0] != 1:
+        return R.MAV_RESULT_DENIED
+    replies.append(telemetry.autopilot_version)
+    return R.MAV_RESULT_ACCEPTED
+
+
+_COMMANDS = {
+    mav.MAV_CMD_COMPONENT_ARM_DISARM: _cmd_arm,
+    mav.MAV_CMD_DO_SET_MODE: _cmd_set_mode,
+    mav.MAV_CMD_NAV_LAND: _cmd_nav_land,
+    mav.MAV_CMD_DO_SET_ACTUATOR: _cmd_set_actuator,
+    mav.MAV_CMD_SET_MESSAGE_INTERVAL: _cmd_set_message_interval,
+    mav.MAV_CMD_GET_MESSAGE_INTERVAL: _cmd_get_message_interval,
+    mav.MAV_CMD_REQUEST_MESSAGE: _cmd_request_message,
+    mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: _cmd_request_capabilities,
+}
+
+
+# -- other messages ------------------------------------------------------------------------
+
+
+def _set_actuator_control_target(core, link, msg) -> None:
+    if msg.group_mlx != 0:
+        core.counters.rx_rejected += 1  # only group 0 is mapped to the motors
+        return
+    n = core.vehicle.n
+    controls = list(msg.controls[:n])
+    if any(not math.isnan(c) and not (math.isfinite(c) and -1.0 <= c <= 1.0) for c in controls):
+        core.counters.rx_rejected += 1
+        return
+    core.autopilot.on_setpoint(core.time, controls)
+
+
+def _set_mode(core, link, msg) -> None:
+    result = core.autopilot.set_mode_message(core.time, msg.base_mode, msg.custom_mode)
+    _ack(core, link, msg, mav.MAV_CMD_DO_SET_MODE, result)
+
+
+def _timesync(core, link, msg) -> None:
+    if msg.tc1 == 0:  # a request; tc1 != 0 is someone's answer to their own request
+        core.send(link.name, link.encoder.timesync_encode(int(core.time * 1e9), msg.ts1))
+
+
+def _param_value(core, link, name: str):
+    p = core.params
+    return link.encoder.param_value_encode(
+        name.encode("ascii"), p[name], mav.MAV_PARAM_TYPE_REAL32, len(p), p.index(name)
+    )
+
+
+def _param_request_list(core, link, msg) -> None:
+    for name in core.params.names():
+        core.send(link.name, _param_value(core, link, name))
+
+
+def _param_request_read(core, link, msg) -> None:
+    if msg.param_index >= 0:
+        name = core.params.name_at(msg.param_index)
+    else:
+        name = _param_name(msg.param_id)
+        name = name if name in core.params.names() else None
+    if name is None:
+        core.counters.rx_rejected += 1  # the protocol says: no answer for an unknown parameter
+        return
+    core.send(link.name, _param_value(core, link, name))
+
+
+def _param_set(core, link, msg) -> None:
+    name = _param_name(msg.param_id)
+    if name not in core.params.names():
+        core.counters.rx_rejected += 1
+        return
+    if core.params.set(name, float(msg.param_value)) is None:
+        core.counters.rx_rejected += 1
+        core.statustext(mav.MAV_SEVERITY_WARNING, f"Param {name}: {msg.param_value:g} out of range")
+    elif name.startswith("SIM_LOSS") or name.startswith("SIM_LAT") or name.startswith("SIM_JIT"):
+        core.apply_fault_params()
+    # Answer with the value now in force (the old one if the set was refused), as PX4 does.
+    core.send(link.name, _param_value(core, link, name))
+
+
+def _param_name(param_id) -> str:
+    if isinstance(param_id, bytes):
+        param_id = param_id.decode("ascii", "replace")
+    return param_id.split("\x00", 1)[0]
+
+
+_HANDLERS = {
+    "COMMAND_LONG": _command_long,
+    "COMMAND_INT": _command_int,
+    "SET_ACTUATOR_CONTROL_TARGET": _set_actuator_control_target,
+    "SET_MODE": _set_mode,
+    "TIMESYNC": _timesync,
+    "PARAM_REQUEST_LIST": _param_request_list,
+    "PARAM_REQUEST_READ": _param_request_read,
+    "PARAM_SET": _param_set,
+}

@@ -1,0 +1,241 @@
+"""The thin asyncio shell around SimCore: UDP links, pacing, snapshots for observers.
+
+Pacing (config `pacing.mode`):
+
+* realtime: simulated time follows the wall clock times `speed` (SIM_SPEED, changeable at run
+  time). Before a datagram is handed to the core, the core is brought up to the present, so the
+  datagram is stamped with the simulated time it arrived at. If the computer cannot keep up
+  (more than MAX_LAG simulated seconds behind), the simulation slows down instead of jumping:
+  `overruns` counts those moments.
+* lockstep: simulated time advances only when a datagram arrives on `lockstep_link` (the
+  companion link by default): every such datagram advances it by exactly `lockstep_step`, after
+  the datagram has been handed to the core. Nothing else moves time, so a given sequence of
+  datagrams always gives the same simulation, however fast or slow the machines are.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from hexa_offboard.errors import HexaError
+from sim.config import SimConfig
+from sim.core import SimCore
+
+MAX_LAG = 0.2  # s of simulated time the realtime pacer may fall behind before it slows down
+MAX_SLEEP = 0.005  # s; the pacer wakes at least this often
+
+
+@dataclass(frozen=True)
+class Snapshot:
+    """The simulated truth at one moment, safe to read from any thread."""
+
+    time: float
+    position: np.ndarray  # NED, m
+    R: np.ndarray  # body FRD -> NED
+    velocity: np.ndarray  # NED, m/s
+    omega: np.ndarray  # body FRD, rad/s
+    armed: bool
+    mode: str
+    custom_mode: int
+    failsafe: bool
+    landed: bool
+    touchdowns: int
+    commands: np.ndarray  # applied normalised motor commands (NaN = stopped)
+    thrusts: np.ndarray  # N
+    counters: dict
+    overruns: int
+
+
+class _LinkProtocol(asyncio.DatagramProtocol):
+    def __init__(self, sim: "Simulator", name: str):
+        self.sim = sim
+        self.name = name
+
+    def datagram_received(self, data, addr):
+        self.sim._on_datagram(self.name, data, addr)
+
+    def error_received(self, exc):  # e.g. ICMP port unreachable when nobody listens yet
+        self.sim.send_errors += 1
+
+
+class Simulator:
+    """Run the simulator: `await Simulator(cfg).run()` until `stop()`; see also sim.runner."""
+
+    def __init__(self, config: SimConfig):
+        self.config = config
+        self.core = SimCore(config)
+        self.addresses: dict[str, tuple[str, int]] = {}
+        self.send_errors = 0
+        self.overruns = 0
+        self.latest: Snapshot = self._snapshot()
+        self._transports: dict = {}
+        self._loop: asyncio.AbstractEventLoop | None = None
+        self._stop: asyncio.Event | None = None
+        self._anchor_wall = 0.0
+        self._anchor_sim = 0.0
+        self._speed = self.core.params["SIM_SPEED"]
+        self._busy = 0.0
+        self._busy_since = time.perf_counter()
+
+    @property
+    def lockstep(self) -> bool:
+        return self.config.pacing == "lockstep"
+
+    # -- lifecycle ------------------------------------------------------------------------
+    async def start(self) -> None:
+        """Bind every link's socket (raises HexaError if an address is taken)."""
+        self._loop = asyncio.get_running_loop()
+        self._stop = asyncio.Event()
+        for link in self.config.links:
+            try:
+                transport, _ = await self._loop.create_datagram_endpoint(
+                    lambda name=link.name: _LinkProtocol(self, name), local_addr=link.bind
+                )
+            except OSError as exc:
+                self._close()
+                raise HexaError(f"link '{link.name}': cannot bind {link.bind[0]}:{link.bind[1]}: {exc.strerror or exc}") from None
+            self._transports[link.name] = transport
+            self.addresses[link.name] = transport.get_extra_info("sockname")[:2]
+        self._anchor_wall = self._loop.time()
+        self._anchor_sim = self.core.time
+
+    async def run(self, on_status=None, status_interval: float | None = None) -> None:
+        """Run until stop(); `on_status(line)` is called every `status_interval` wall seconds."""
+        if self._loop is None:
+            await self.start()
+        interval = self.config.status_interval if status_interval is None else status_interval
+        next_status = self._loop.time() + interval
+        try:
+            # Announce ourselves at once (the first heartbeat is due at t = 0).
+            self._flush()
+            while not self._stop.is_set():
+                if not self.lockstep:
+                    self._catch_up()
+                    wake = self.core.next_wakeup()
+                    delay = min(MAX_SLEEP, max(0.0, (wake - self.core.time) / self._speed))
+                else:
+                    delay = 0.1
+                if on_status is not None and self._loop.time() >= next_status:
+                    next_status += interval
+                    on_status(self.status_line())
+                try:
+                    await asyncio.wait_for(self._stop.wait(), timeout=delay)
+                except asyncio.TimeoutError:
+                    pass
+        finally:
+            self._close()
+
+    def stop(self) -> None:
+        """Ask run() to return; safe to call from any thread or a signal handler."""
+        if self._loop is None or self._stop is None:
+            return
+        if self._loop.is_closed():
+            return
+        try:
+            running = asyncio.get_running_loop()
+        except RuntimeError:
+            running = None
+        if running is self._loop:
+            self._stop.set()
+        else:
+            self._loop.call_soon_threadsafe(self._stop.set)
+
+    def _close(self) -> None:
+        for t in self._transports.values():
+            t.close()
+        self._transports.clear()
+
+    # -- observers ------------------------------------------------------------------------
+    def snapshot(self) -> Snapshot:
+        return self.latest
+
+    def status_line(self) -> str:
+        s = self.latest
+        c = s.counters
+        p = s.position
+        return (
+            f"t={s.time:8.2f}s mode={s.mode:<11} {'ARMED   ' if s.armed else 'disarmed'} "
+            f"{'landed' if s.landed else 'flying'} pos=({p[0]:+.2f},{p[1]:+.2f},{p[2]:+.2f}) "
+            f"rx={c['rx_datagrams']} tx={c['tx_datagrams']} lost rx/tx={c['rx_lost']}/{c['tx_lost']} "
+            f"bad={c['rx_malformed']} foreign={c['rx_foreign']} rejected={c['rx_rejected']}"
+        )
+
+    def _snapshot(self) -> Snapshot:
+        core = self.core
+        v, ap = core.vehicle, core.autopilot
+        st = v.state
+        return Snapshot(
+            time=core.time,
+            position=st.p.copy(),
+            R=st.R.copy(),
+            velocity=st.R @ st.v,
+            omega=st.omega.copy(),
+            armed=ap.armed,
+            mode=ap.mode_name,
+            custom_mode=ap.custom_mode,
+            failsafe=ap.failsafe,
+            landed=v.landed,
+            touchdowns=v.touchdowns,
+            commands=v.commands.copy(),
+            thrusts=v.thrusts.copy(),
+            counters=core.counters.as_dict(),
+            overruns=self.overruns,
+        )
+
+    # -- pacing ---------------------------------------------------------------------------
+    def _catch_up(self) -> None:
+        speed = self.core.params["SIM_SPEED"]
+        now = self._loop.time()
+        if speed != self._speed:  # re-anchor so a new speed applies from now on
+            self._anchor_wall, self._anchor_sim, self._speed = now, self.core.time, speed
+        target = self._anchor_sim + (now - self._anchor_wall) * self._speed
+        if target - self.core.time > MAX_LAG:
+            self.overruns += 1
+            self._anchor_wall, self._anchor_sim = now, self.core.time + MAX_LAG
+            target = self._anchor_sim
+        self._advance(target)
+
+    def _advance(self, until: float) -> None:
+        t0 = time.perf_counter()
+        self.core.advance(until)
+        self._flush()
+        t1 = time.perf_counter()
+        self._busy += t1 - t0
+        if t1 - self._busy_since >= 1.0:
+            self.core.load = self._busy / (t1 - self._busy_since)
+            self._busy, self._busy_since = 0.0, t1
+        self.latest = self._snapshot()
+
+    def _on_datagram(self, link: str, data: bytes, addr) -> None:
+        if not self.lockstep:
+            self._catch_up()
+        self.core.receive(link, data, addr)
+        if self.lockstep and link == self.config.lockstep_link:
+            self._advance(self.core.time + self.config.lockstep_step)
+        else:
+            self._flush()
+            self.latest = self._snapshot()
+
+    def _flush(self) -> None:
+        for link, addr, data in self.core.take_outgoing():
+            transport = self._transports.get(link)
+            if transport is None:
+                continue
+            try:
+                transport.sendto(data, addr)
+            except OSError:
+                self.send_errors += 1
+
+
+def format_links(sim: Simulator) -> str:
+    parts = []
+    for link in sim.config.links:
+        host, port = sim.addresses.get(link.name, link.bind)
+        dest = f"{link.send_to[0]}:{link.send_to[1]}" if link.send_to else "first sender"
+        parts.append(f"{link.name} {host}:{port} -> {dest}")
+    return "; ".join(parts)
+
