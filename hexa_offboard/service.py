@@ -1,0 +1,338 @@
+"""The offboard service's state machine: pure, every input carries `now` (seconds, any clock).
+
+    WAIT_FC --heartbeat + usable telemetry--> READY --(auto_offboard: after streaming idle
+    setpoints stream_before_offboard_s) ask OFFBOARD--> OFFBOARD --confirmed, (auto_arm) ask
+    ARM--> ARMING --armed--> ACTIVE --mission flown--> LANDING --on the ground--> DONE
+
+Without auto_offboard / auto_arm the pilot (or a GCS) switches to OFFBOARD and arms; the machine
+streams idle setpoints in READY so the flight controller allows the switch, and goes ACTIVE as
+soon as the heartbeat says armed and OFFBOARD. Exits, each ending the run:
+
+    PILOT_TAKEOVER    the flight controller left OFFBOARD or disarmed while we were in charge:
+                      stop commanding at once, never fight the pilot
+    STALE_TELEMETRY   no telemetry sample for failsafe.telemetry_timeout_s (action `stop`), or for
+                      failsafe.telemetry_lost_s during a controlled descent (action `descend`)
+    FC_LOST           no heartbeat: never (link.fc_timeout_s) or no longer
+                      (link.heartbeat_timeout_s) while flying
+    HANDSHAKE_FAILED  OFFBOARD or arming not confirmed within handshake.timeout_s
+    INTERRUPTED       SIGINT/SIGTERM with failsafe.on_signal `stop` (or a second signal)
+
+FAILSAFE is the controlled descent of the `descend` actions. Every transition is recorded with
+its reason in `transitions` and in the log lines `drain_log()` returns.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+
+class Mode(IntEnum):  # the values are the `mode` column of the flight log
+    WAIT_FC = 0
+    READY = 1
+    OFFBOARD = 2
+    ARMING = 3
+    ACTIVE = 4
+    LANDING = 5
+    FAILSAFE = 6
+    DONE = 7
+    PILOT_TAKEOVER = 8
+    STALE_TELEMETRY = 9
+    FC_LOST = 10
+    HANDSHAKE_FAILED = 11
+    INTERRUPTED = 12
+
+
+TERMINAL = frozenset({Mode.DONE, Mode.PILOT_TAKEOVER, Mode.STALE_TELEMETRY, Mode.FC_LOST, Mode.HANDSHAKE_FAILED, Mode.INTERRUPTED})
+FLYING = frozenset({Mode.ACTIVE, Mode.LANDING, Mode.FAILSAFE})
+HANDSHAKE = frozenset({Mode.READY, Mode.OFFBOARD, Mode.ARMING})
+
+# MAVLink command ids the machine asks for (kept here so the core needs no pymavlink).
+CMD_SET_MESSAGE_INTERVAL = 511
+CMD_DO_SET_MODE = 176
+CMD_ARM_DISARM = 400
+RESULT_ACCEPTED = 0
+RESULT_IN_PROGRESS = 5
+INTERVAL_TRIES = 3
+
+
+@dataclass(frozen=True)
+class MachineConfig:
+    max_state_age_s: float = 0.05  # never command from an older state
+    fc_timeout_s: float = 10.0  # first heartbeat and first usable telemetry
+    heartbeat_timeout_s: float = 3.0  # heartbeats missing this long: FC lost
+    auto_offboard: bool = False
+    auto_arm: bool = False
+    stream_before_offboard_s: float = 1.0
+    handshake_retry_s: float = 0.5
+    handshake_timeout_s: float = 10.0
+    disarm_when_done: bool = False
+    telemetry_timeout_s: float = 0.5
+    telemetry_lost_s: float = 2.0
+    on_telemetry_loss: str = "stop"  # stop | descend
+    on_fc_lost: str = "stop"  # stop | descend
+    on_signal: str = "land"  # land | stop
+    land_timeout_s: float = 30.0
+    intervals: tuple = ()  # (message_id, rate_hz) to request once the FC is heard
+
+
+@dataclass(frozen=True)
+class Transition:
+    time: float
+    old: Mode
+    new: Mode
+    reason: str
+
+
+@dataclass
+class Decision:
+    """What to do this tick. `command`: None (send nothing), 'idle' (zero commands, the handshake's
+    setpoint stream) or 'track' (controller output; only ever from a fresh state)."""
+
+    command: str | None = None
+    requests: list = field(default_factory=list)  # ('interval', id, hz) | ('offboard',) | ('arm',) | ('disarm',)
+    begin_mission: bool = False  # ACTIVE was entered this tick: plan the mission from the state
+    begin_landing: bool = False  # stop the mission smoothly and land (LANDING or FAILSAFE)
+    done: bool = False
+
+
+class ServiceMachine:
+    def __init__(self, cfg: MachineConfig, now: float):
+        self.cfg = cfg
+        self.mode = Mode.WAIT_FC
+        self.mode_since = now
+        self.reason = "waiting for the flight controller's heartbeat"
+        self.exit_code = 0
+        self.transitions: list[Transition] = []
+        self._log: list[tuple[float, str, str]] = [(now, "info", f"WAIT_FC: {self.reason}")]
+        self._started = now
+        self._fc_seen_at: float | None = None
+        self._last_heartbeat: float | None = None
+        self._armed = False
+        self._offboard = False
+        self._fc_mode = ""
+        self._last_sample: float | None = None
+        self._signals = 0
+        self._pending_begin_mission = False
+        self._pending_begin_landing = False
+        self._next_retry = -math.inf
+        self._intervals = list(cfg.intervals)
+        self._interval_tries = 0
+        self._interval_sent_at: float | None = None
+        self._failsafe_happened = False
+
+    # -- bookkeeping ----------------------------------------------------------------------
+    @property
+    def done(self) -> bool:
+        return self.mode in TERMINAL
+
+    def drain_log(self) -> list[tuple[float, str, str]]:
+        out, self._log = self._log, []
+        return out
+
+    def _note(self, now, level, text):
+        self._log.append((now, level, text))
+
+    def _go(self, now: float, new: Mode, reason: str, exit_code: int | None = None) -> None:
+        if self.mode in TERMINAL:
+            return
+        self.transitions.append(Transition(now, self.mode, new, reason))
+        self._note(now, "warning" if new in TERMINAL - {Mode.DONE} or new == Mode.FAILSAFE else "info", f"{self.mode.name} -> {new.name}: {reason}")
+        self.mode, self.mode_since, self.reason = new, now, reason
+        self._next_retry = -math.inf
+        if new == Mode.ACTIVE:
+            self._pending_begin_mission = True
+        if new in (Mode.LANDING, Mode.FAILSAFE):
+            self._pending_begin_landing = True
+        if new == Mode.FAILSAFE:
+            self._failsafe_happened = True
+        if new in TERMINAL:
+            if exit_code is None:
+                exit_code = 1 if new in (Mode.STALE_TELEMETRY, Mode.FC_LOST, Mode.HANDSHAKE_FAILED) else 0
+                if new == Mode.DONE and self._failsafe_happened:
+                    exit_code = 1
+            self.exit_code = exit_code
+
+    # -- inputs ---------------------------------------------------------------------------
+    def heartbeat(self, now: float, armed: bool, offboard: bool, mode_name: str = "") -> None:
+        """A HEARTBEAT from the configured flight controller."""
+        first = self._fc_seen_at is None
+        if first:
+            self._fc_seen_at = now
+            self._note(now, "info", f"flight controller heard (mode {mode_name or '?'}, {'armed' if armed else 'disarmed'})")
+        self._last_heartbeat = now
+        was_offboard, was_armed = self._offboard, self._armed
+        self._armed, self._offboard, self._fc_mode = armed, offboard, mode_name
+        if self.mode in FLYING:
+            if not offboard:
+                self._go(now, Mode.PILOT_TAKEOVER, f"flight controller left OFFBOARD (now {mode_name or 'another mode'}): stopped commanding")
+            elif not armed:
+                self._go(now, Mode.PILOT_TAKEOVER, "flight controller disarmed: stopped commanding")
+        elif self.mode in (Mode.OFFBOARD, Mode.ARMING) and was_offboard and not offboard:
+            self._go(now, Mode.PILOT_TAKEOVER, f"flight controller left OFFBOARD during the handshake (now {mode_name or 'another mode'})")
+        elif self.mode == Mode.ARMING and was_armed and not armed:
+            self._go(now, Mode.PILOT_TAKEOVER, "flight controller disarmed during the handshake")
+
+    def ack(self, now: float, command: int, result: int, result_name: str = "") -> None:
+        name = result_name or f"result {result}"
+        if command == CMD_SET_MESSAGE_INTERVAL and self._interval_sent_at is not None and self._intervals:
+            msg_id, hz = self._intervals[0]
+            if result != RESULT_ACCEPTED:
+                self._note(now, "warning", f"flight controller refused {hz:g} Hz for message {msg_id} ({name}); relying on its own rate")
+            self._intervals.pop(0)
+            self._interval_sent_at, self._interval_tries = None, 0
+        elif command == CMD_DO_SET_MODE and self.mode == Mode.OFFBOARD and result not in (RESULT_ACCEPTED, RESULT_IN_PROGRESS):
+            self._note(now, "warning", f"OFFBOARD request answered {name}; retrying")
+        elif command == CMD_ARM_DISARM and self.mode == Mode.ARMING and result not in (RESULT_ACCEPTED, RESULT_IN_PROGRESS):
+            self._note(now, "warning", f"arm request answered {name}; retrying")
+
+    def signal(self, now: float, name: str = "SIGTERM") -> None:
+        self._signals += 1
+        if self.mode in TERMINAL:
+            return
+        if self.mode == Mode.ACTIVE and self.cfg.on_signal == "land" and self._signals == 1:
+            self._go(now, Mode.LANDING, f"{name}: landing before shutting down")
+        elif self.mode in (Mode.LANDING, Mode.FAILSAFE) and self.cfg.on_signal == "land" and self._signals == 1:
+            self._note(now, "info", f"{name}: already descending; a second signal stops streaming")
+        else:
+            self._go(now, Mode.INTERRUPTED, f"{name}: stopped streaming")
+
+    # -- the tick -------------------------------------------------------------------------
+    def tick(self, now: float, state_age: float | None, flight_complete: bool = False, landing_complete: bool = False) -> Decision:
+        """`state_age`: age of the latest usable state (None: none yet). `flight_complete`: the
+        mission's flight part is over; `landing_complete`: on the ground after a landing."""
+        cfg = self.cfg
+        d = Decision()
+        fresh = state_age is not None and state_age <= cfg.max_state_age_s
+        if state_age is not None:
+            self._last_sample = now - state_age
+        # time since the last telemetry sample (a reboot drops the state: the clock keeps running)
+        stale_for = math.inf if self._last_sample is None else now - self._last_sample
+        self._request_intervals(now, d)
+        self._watch_heartbeat(now)
+        mode = self.mode
+
+        if mode == Mode.WAIT_FC:
+            since = self.mode_since
+            if self._fc_seen_at is None or self._last_heartbeat is None or now - self._last_heartbeat > cfg.heartbeat_timeout_s:
+                if now - since > cfg.fc_timeout_s:
+                    self._go(now, Mode.FC_LOST, f"no heartbeat from the flight controller within {cfg.fc_timeout_s:g} s")
+            elif fresh:
+                self._go(now, Mode.READY, "flight controller and telemetry present; streaming idle setpoints")
+            elif now - max(since, self._fc_seen_at) > cfg.fc_timeout_s:
+                self._go(now, Mode.STALE_TELEMETRY, f"no usable telemetry within {cfg.fc_timeout_s:g} s of the flight controller's heartbeat")
+        elif mode in HANDSHAKE:
+            self._handshake(now, d, stale_for)
+        elif mode == Mode.ACTIVE:
+            if stale_for > cfg.telemetry_timeout_s:
+                self._lost_telemetry(now, stale_for)
+            elif flight_complete:
+                self._go(now, Mode.LANDING, "mission flown; landing")
+        elif mode in (Mode.LANDING, Mode.FAILSAFE):
+            limit = cfg.telemetry_lost_s if cfg.on_telemetry_loss == "descend" else cfg.telemetry_timeout_s
+            if stale_for > limit:
+                self._go(now, Mode.STALE_TELEMETRY, f"no usable state for {stale_for:.2f} s while descending: stopped streaming")
+            elif landing_complete:
+                if cfg.disarm_when_done:
+                    d.requests.append(("disarm",))
+                self._go(now, Mode.DONE, "landed" + ("; disarm requested" if cfg.disarm_when_done else ""))
+            elif now - self.mode_since > cfg.land_timeout_s:
+                self._go(now, Mode.DONE, f"landing not complete after {cfg.land_timeout_s:g} s: stopped streaming", exit_code=1)
+
+        mode = self.mode
+        if mode in (Mode.READY, Mode.OFFBOARD, Mode.ARMING):
+            d.command = "idle"
+        elif mode in FLYING and fresh:
+            d.command = "track"
+        d.begin_mission, self._pending_begin_mission = self._pending_begin_mission, False
+        d.begin_landing, self._pending_begin_landing = self._pending_begin_landing, False
+        if d.begin_landing and self.mode not in FLYING:
+            d.begin_landing = False
+        if d.begin_mission and self.mode not in FLYING:
+            d.begin_mission = False
+        d.done = mode in TERMINAL
+        return d
+
+    def _watch_heartbeat(self, now):
+        cfg = self.cfg
+        if self._last_heartbeat is None or now - self._last_heartbeat <= cfg.heartbeat_timeout_s:
+            return
+        silent = now - self._last_heartbeat
+        if self.mode in FLYING:
+            if cfg.on_fc_lost == "descend" and self.mode == Mode.ACTIVE:
+                self._go(now, Mode.FAILSAFE, f"no heartbeat for {silent:.1f} s: controlled descent")
+            elif cfg.on_fc_lost != "descend":
+                self._go(now, Mode.FC_LOST, f"no heartbeat for {silent:.1f} s: stopped streaming")
+        elif self.mode in HANDSHAKE:
+            self._go(now, Mode.WAIT_FC, f"no heartbeat for {silent:.1f} s before take-off: waiting again")
+
+    def _lost_telemetry(self, now, stale_for):
+        if self.cfg.on_telemetry_loss == "descend":
+            self._go(now, Mode.FAILSAFE, f"no usable state for {stale_for:.2f} s: controlled descent while telemetry allows")
+        else:
+            self._go(now, Mode.STALE_TELEMETRY, f"no usable state for {stale_for:.2f} s: stopped streaming (the flight controller's failsafe takes over)")
+
+    def _handshake(self, now, d, stale_for):
+        cfg = self.cfg
+        if stale_for > cfg.telemetry_timeout_s:
+            self._go(now, Mode.WAIT_FC, f"no usable state for {stale_for:.2f} s before take-off: waiting again")
+            return
+        if self._armed and self._offboard:
+            self._go(now, Mode.ACTIVE, "armed and in OFFBOARD: flying the mission")
+            return
+        mode = self.mode
+        if mode == Mode.READY:
+            if self._offboard:
+                if cfg.auto_arm:
+                    self._go(now, Mode.ARMING, "in OFFBOARD; asking to arm")
+                elif now - self._next_retry > 5.0:
+                    self._note(now, "info", "in OFFBOARD, waiting for the pilot to arm")
+                    self._next_retry = now
+            elif cfg.auto_offboard:
+                if now - self.mode_since >= cfg.stream_before_offboard_s:
+                    self._go(now, Mode.OFFBOARD, f"setpoints streamed for {now - self.mode_since:.2f} s; asking for OFFBOARD")
+            elif now - self._next_retry > 10.0:
+                self._note(now, "info", "streaming idle setpoints; waiting for the pilot to switch to OFFBOARD and arm")
+                self._next_retry = now
+        elif mode == Mode.OFFBOARD:
+            if self._offboard:
+                if cfg.auto_arm:
+                    self._go(now, Mode.ARMING, "OFFBOARD confirmed; asking to arm")
+                elif now - self._next_retry > 5.0:
+                    self._note(now, "info", "OFFBOARD confirmed; waiting for the pilot to arm")
+                    self._next_retry = now
+            elif now - self.mode_since > cfg.handshake_timeout_s:
+                self._go(now, Mode.HANDSHAKE_FAILED, f"OFFBOARD not confirmed within {cfg.handshake_timeout_s:g} s")
+            elif now - self._next_retry >= cfg.handshake_retry_s:
+                d.requests.append(("offboard",))
+                self._next_retry = now
+        if self.mode == Mode.ARMING:
+            if now - self.mode_since > cfg.handshake_timeout_s:
+                self._go(now, Mode.HANDSHAKE_FAILED, f"arming not confirmed within {cfg.handshake_timeout_s:g} s")
+            elif now - self._next_retry >= cfg.handshake_retry_s:
+                d.requests.append(("arm",))
+                self._next_retry = now
+
+    def _request_intervals(self, now, d):
+        """One SET_MESSAGE_INTERVAL in flight at a time (COMMAND_ACK does not say which one)."""
+        if not self._intervals or self._fc_seen_at is None or self.mode in TERMINAL:
+            return
+        if self._interval_sent_at is not None and now - self._interval_sent_at < 1.0:
+            return
+        msg_id, hz = self._intervals[0]
+        if self._interval_tries >= INTERVAL_TRIES:
+            self._note(now, "warning", f"no answer to the {hz:g} Hz request for message {msg_id}; relying on the flight controller's rate")
+            self._intervals.pop(0)
+            self._interval_tries = 0
+            self._interval_sent_at = None
+            if not self._intervals:
+                return
+            msg_id, hz = self._intervals[0]
+        d.requests.append(("interval", msg_id, hz))
+        self._interval_sent_at = now
+        self._interval_tries += 1
+
+    @property
+    def intervals_pending(self) -> int:
+        return len(self._intervals)

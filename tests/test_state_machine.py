@@ -1,0 +1,307 @@
+"""The service's state machine, driven with explicit times (no clock, no sockets)."""
+
+import pytest
+
+from hexa_offboard.service import (
+    CMD_ARM_DISARM,
+    CMD_DO_SET_MODE,
+    CMD_SET_MESSAGE_INTERVAL,
+    MachineConfig,
+    Mode,
+    ServiceMachine,
+)
+
+DT = 0.004  # 250 Hz ticks
+
+
+class Vehicle:
+    """The machine's world: a heartbeat at 1 Hz, telemetry that can stop, a pilot who can act."""
+
+    def __init__(self, **cfg):
+        cfg.setdefault("intervals", ((31, 250.0), (32, 250.0)))
+        self.cfg = MachineConfig(**cfg)
+        self.t = 0.0
+        self.m = ServiceMachine(self.cfg, self.t)
+        self.armed = False
+        self.offboard = False
+        self.mode_name = "AUTO.LOITER"
+        self.heartbeats = False
+        self.telemetry = False
+        self.last_state = None  # time of the last telemetry sample
+        self.next_hb = 0.0
+        self.decisions = []  # (t, mode, decision)
+        self.flight_complete = False
+        self.landing_complete = False
+
+    def step(self, seconds):
+        end = self.t + seconds
+        while self.t < end - 1e-9:
+            self.t = round(self.t + DT, 9)
+            if self.heartbeats and self.t >= self.next_hb:
+                self.m.heartbeat(self.t, self.armed, self.offboard, self.mode_name)
+                self.next_hb = self.t + 1.0
+            if self.telemetry:
+                self.last_state = self.t - 0.001  # received 1 ms before the tick
+            age = None if self.last_state is None else self.t - self.last_state
+            d = self.m.tick(self.t, age, self.flight_complete, self.landing_complete)
+            self.decisions.append((self.t, self.m.mode, d))
+            for req in d.requests:
+                self.fc_answers(req)
+            if self.m.done:
+                break
+        return self
+
+    def fc_answers(self, req):
+        """A cooperative flight controller (override per test)."""
+
+    def requests(self, kind):
+        return [(t, r) for t, _, d in self.decisions for r in d.requests if r[0] == kind]
+
+    def first(self, mode):
+        return next(t for t, m, _ in self.decisions if m == mode)
+
+    def commands_in(self, mode):
+        return {d.command for _, m, d in self.decisions if m == mode}
+
+
+class CooperativeFC(Vehicle):
+    """Accepts OFFBOARD and arming; the heartbeat after a request shows it."""
+
+    def fc_answers(self, req):
+        if req[0] == "offboard":
+            self.offboard, self.mode_name = True, "OFFBOARD"
+            self.m.ack(self.t, CMD_DO_SET_MODE, 0)
+            self.next_hb = self.t + 0.1
+        elif req[0] == "arm":
+            self.armed = True
+            self.m.ack(self.t, CMD_ARM_DISARM, 0)
+            self.next_hb = self.t + 0.1
+        elif req[0] == "interval":
+            self.m.ack(self.t, CMD_SET_MESSAGE_INTERVAL, 0)
+
+
+def flying(**cfg) -> CooperativeFC:
+    cfg.setdefault("auto_offboard", True)
+    cfg.setdefault("auto_arm", True)
+    v = CooperativeFC(**cfg)
+    v.heartbeats = v.telemetry = True
+    v.step(3.0)
+    assert v.m.mode == Mode.ACTIVE
+    return v
+
+
+def test_handshake_streams_setpoints_first_then_asks_offboard_then_arms():
+    v = flying(stream_before_offboard_s=1.0)
+    t_ready, t_offboard, t_arming, t_active = (v.first(m) for m in (Mode.READY, Mode.OFFBOARD, Mode.ARMING, Mode.ACTIVE))
+    assert t_ready < t_offboard < t_arming < t_active
+    idle_ticks = [t for t, m, d in v.decisions if d.command == "idle" and t < t_offboard]
+    assert len(idle_ticks) >= 1.0 / DT - 1  # a full second of setpoints before the OFFBOARD request
+    (t_off_req, _), *_ = v.requests("offboard")
+    (t_arm_req, _), *_ = v.requests("arm")
+    assert t_off_req - t_ready >= 1.0 and t_off_req < t_arm_req
+    begin = [t for t, m, d in v.decisions if d.begin_mission]
+    assert begin == [t_active]
+    assert all(d.command == "track" for t, m, d in v.decisions if m == Mode.ACTIVE)
+
+
+def test_message_intervals_are_requested_one_at_a_time_and_retried():
+    v = Vehicle(intervals=((31, 250.0), (32, 250.0)))
+    v.heartbeats = True
+    v.step(0.5)
+    assert [r for _, r in v.requests("interval")] == [("interval", 31, 250.0)]  # waiting for the ack
+    v.step(0.6)
+    assert [r for _, r in v.requests("interval")] == [("interval", 31, 250.0)] * 2  # retried after 1 s
+    v.m.ack(v.t, CMD_SET_MESSAGE_INTERVAL, 3)  # refused: a warning, then the next one
+    v.step(0.01)
+    assert v.requests("interval")[-1][1] == ("interval", 32, 250.0)
+    assert any("refused" in text for _, _, text in v.m.drain_log())
+
+
+def test_without_auto_switches_it_waits_for_the_pilot():
+    v = CooperativeFC()  # auto_offboard and auto_arm off: the default for real vehicles
+    v.heartbeats = v.telemetry = True
+    v.step(20.0)
+    assert v.m.mode == Mode.READY and not v.requests("offboard") and not v.requests("arm")
+    assert v.commands_in(Mode.READY) == {"idle"}  # the stream the FC needs before OFFBOARD
+    v.offboard, v.armed, v.mode_name = True, True, "OFFBOARD"  # the pilot's switch
+    v.next_hb = v.t
+    v.step(0.1)
+    assert v.m.mode == Mode.ACTIVE
+
+
+def test_pilot_takeover_stops_commanding_at_once():
+    v = flying()
+    v.offboard, v.mode_name = False, "POSCTL"
+    v.m.heartbeat(v.t, True, False, "POSCTL")  # arrives between two ticks
+    assert v.m.mode == Mode.PILOT_TAKEOVER and "POSCTL" in v.m.reason
+    v.step(0.1)
+    assert v.decisions[-1][2].command is None and v.decisions[-1][2].done and v.m.exit_code == 0
+
+
+def test_pilot_disarm_is_a_takeover():
+    v = flying()
+    v.m.heartbeat(v.t, False, True, "OFFBOARD")
+    assert v.m.mode == Mode.PILOT_TAKEOVER and "disarmed" in v.m.reason
+
+
+def test_short_telemetry_dropout_pauses_commands_and_flight_goes_on():
+    v = flying(max_state_age_s=0.05, telemetry_timeout_s=0.5)
+    v.telemetry = False
+    t_drop = v.t
+    v.step(0.3)
+    cmds = [(t - t_drop, d.command) for t, m, d in v.decisions if t > t_drop]
+    assert all(c is None for dt, c in cmds if dt > 0.05 + 1e-9)  # never from a stale state
+    assert v.m.mode == Mode.ACTIVE
+    v.telemetry = True
+    v.step(0.1)
+    assert v.m.mode == Mode.ACTIVE and v.decisions[-1][2].command == "track"
+
+
+def test_long_telemetry_loss_stops_streaming():
+    v = flying(telemetry_timeout_s=0.5, on_telemetry_loss="stop")
+    v.telemetry = False
+    t_drop = v.t
+    v.step(2.0)
+    assert v.m.mode == Mode.STALE_TELEMETRY and v.m.exit_code == 1
+    t_exit = v.first(Mode.STALE_TELEMETRY)
+    assert 0.5 < t_exit - (t_drop - 0.001) <= 0.5 + DT  # from the last sample
+
+
+def test_telemetry_loss_with_descend_lands_while_it_can():
+    v = flying(telemetry_timeout_s=0.5, telemetry_lost_s=1.5, on_telemetry_loss="descend")
+    v.telemetry = False
+    v.step(0.6)
+    assert v.m.mode == Mode.FAILSAFE and any(d.begin_landing for _, _, d in v.decisions)
+    v.telemetry = True  # intermittent: usable again, the descent is flown
+    v.step(0.2)
+    assert v.m.mode == Mode.FAILSAFE and v.decisions[-1][2].command == "track"
+    v.telemetry = False
+    v.step(3.0)
+    assert v.m.mode == Mode.STALE_TELEMETRY and v.m.exit_code == 1
+
+
+def test_failsafe_descent_that_lands_exits_nonzero():
+    v = flying(telemetry_timeout_s=0.5, on_telemetry_loss="descend")
+    v.telemetry = False
+    v.step(0.6)
+    v.telemetry = True
+    v.landing_complete = True
+    v.step(0.1)
+    assert v.m.mode == Mode.DONE and v.m.exit_code == 1
+
+
+def test_flight_controller_that_never_answers():
+    v = Vehicle(fc_timeout_s=2.0)
+    v.telemetry = True  # even a telemetry stream does not count without the FC's heartbeat
+    v.step(5.0)
+    assert v.m.mode == Mode.FC_LOST and v.m.exit_code == 1
+    assert 2.0 < v.first(Mode.FC_LOST) <= 2.0 + 2 * DT
+    assert all(d.command is None and not d.requests for _, _, d in v.decisions)
+
+
+def test_heartbeat_without_telemetry():
+    v = Vehicle(fc_timeout_s=2.0)
+    v.heartbeats = True
+    v.step(5.0)
+    assert v.m.mode == Mode.STALE_TELEMETRY and "no usable telemetry" in v.m.reason
+
+
+@pytest.mark.parametrize("policy, expect", [("stop", Mode.FC_LOST), ("descend", Mode.FAILSAFE)])
+def test_flight_controller_lost_in_flight(policy, expect):
+    v = flying(heartbeat_timeout_s=3.0, on_fc_lost=policy)
+    v.heartbeats = False
+    t_last = v.next_hb - 1.0
+    v.step(4.0)
+    assert expect in [m for _, m, _ in v.decisions]
+    assert v.first(expect) - t_last == pytest.approx(3.0, abs=2 * DT)
+
+
+def test_sigterm_lands_then_done_with_disarm():
+    v = flying(on_signal="land", disarm_when_done=True)
+    v.m.signal(v.t, "SIGTERM")
+    assert v.m.mode == Mode.LANDING
+    v.step(1.0)
+    assert sum(d.begin_landing for _, _, d in v.decisions) == 1
+    assert v.commands_in(Mode.LANDING) == {"track"}
+    v.landing_complete = True
+    v.step(0.1)
+    assert v.m.mode == Mode.DONE and v.m.exit_code == 0
+    assert v.requests("disarm")
+
+
+def test_second_signal_or_stop_policy_stops_streaming():
+    v = flying(on_signal="land")
+    v.m.signal(v.t, "SIGINT")
+    v.m.signal(v.t, "SIGINT")
+    assert v.m.mode == Mode.INTERRUPTED
+    w = flying(on_signal="stop")
+    w.m.signal(w.t, "SIGTERM")
+    assert w.m.mode == Mode.INTERRUPTED and w.m.exit_code == 0
+    w.step(0.1)
+    assert w.decisions[-1][2].command is None
+
+
+def test_signal_before_take_off_stops():
+    v = CooperativeFC()
+    v.heartbeats = v.telemetry = True
+    v.step(0.5)
+    assert v.m.mode == Mode.READY
+    v.m.signal(v.t, "SIGTERM")
+    assert v.m.mode == Mode.INTERRUPTED
+
+
+def test_mission_flown_lands_and_finishes():
+    v = flying()
+    v.flight_complete = True
+    v.step(0.1)
+    assert v.m.mode == Mode.LANDING
+    v.landing_complete = True
+    v.step(0.1)
+    assert v.m.mode == Mode.DONE and v.m.exit_code == 0 and not v.requests("disarm")
+
+
+def test_landing_that_never_completes_times_out():
+    v = flying(land_timeout_s=2.0)
+    v.flight_complete = True
+    v.step(3.0)
+    assert v.m.mode == Mode.DONE and v.m.exit_code == 1 and "not complete" in v.m.reason
+
+
+def test_offboard_refused_until_the_handshake_times_out():
+    class Refusing(Vehicle):
+        def fc_answers(self, req):
+            if req[0] == "offboard":
+                self.m.ack(self.t, CMD_DO_SET_MODE, 1)  # TEMPORARILY_REJECTED
+
+    v = Refusing(auto_offboard=True, auto_arm=True, handshake_timeout_s=3.0, handshake_retry_s=0.5)
+    v.heartbeats = v.telemetry = True
+    v.step(10.0)
+    assert v.m.mode == Mode.HANDSHAKE_FAILED and v.m.exit_code == 1
+    times = [t for t, _ in v.requests("offboard")]
+    assert len(times) == pytest.approx(3.0 / 0.5, abs=1)
+    assert all(b - a >= 0.5 - 1e-9 for a, b in zip(times, times[1:]))
+
+
+def test_leaving_offboard_during_the_handshake_is_the_pilot_saying_no():
+    class Fickle(CooperativeFC):
+        def fc_answers(self, req):
+            if req[0] == "arm":
+                self.offboard, self.mode_name = False, "POSCTL"
+                self.next_hb = self.t
+            else:
+                super().fc_answers(req)
+
+    v = Fickle(auto_offboard=True, auto_arm=True)
+    v.heartbeats = v.telemetry = True
+    v.step(5.0)
+    assert v.m.mode == Mode.PILOT_TAKEOVER and not v.requests("arm")[1:]
+
+
+def test_every_transition_has_a_reason_and_a_log_line():
+    v = flying()
+    v.flight_complete = True
+    v.step(0.1)
+    log = [text for _, _, text in v.m.drain_log()]
+    assert [tr.new for tr in v.m.transitions] == [Mode.READY, Mode.OFFBOARD, Mode.ARMING, Mode.ACTIVE, Mode.LANDING]
+    for tr in v.m.transitions:
+        assert tr.reason and any(f"{tr.old.name} -> {tr.new.name}: {tr.reason}" == line for line in log)
