@@ -158,14 +158,14 @@ class Autopilot:
             return mav.MAV_RESULT_DENIED  # only PX4 custom modes are simulated
         if main == MAIN_OFFBOARD:
             if not self.stream_established(now):
-                return self._reject("Switching to Offboard is currently not available: no setpoint stream")
+                return self._reject("Offboard not available: no setpoint stream")
             self._enter(MAIN_OFFBOARD, 0)
             return mav.MAV_RESULT_ACCEPTED
         if main == MAIN_AUTO and sub in (SUB_AUTO_LOITER, SUB_AUTO_LAND):
             self._enter(MAIN_AUTO, sub)
             return mav.MAV_RESULT_ACCEPTED
         if main in MANUAL_INPUT_MODES:
-            return self._reject("Mode not available: no manual control input (no RC)")
+            return self._reject("Mode denied: no manual control input (no RC)")
         return mav.MAV_RESULT_DENIED  # a mode this simulator does not fly (TAKEOFF, MISSION, RTL, ...)
 
     def set_mode_message(self, now: float, base_mode: int, custom_mode: int) -> int:

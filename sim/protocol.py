@@ -191,7 +191,8 @@ def _set_mode(core, link, msg) -> None:
 
 def _timesync(core, link, msg) -> None:
     if msg.tc1 == 0:  # a request; tc1 != 0 is someone's answer to their own request
-        core.send(link.name, link.encoder.timesync_encode(int(core.time * 1e9), msg.ts1))
+        # tc1 = 0 would read as a request, so the answer at boot (t = 0) says 1 ns.
+        core.send(link.name, link.encoder.timesync_encode(max(1, int(core.time * 1e9)), msg.ts1))
 
 
 def _param_value(core, link, name: str):

@@ -1,0 +1,280 @@
+"""The simulator's pure core: physics of the vehicle and ground, the autopilot rules, config.
+
+No sockets here: SimCore/Vehicle/Autopilot are driven with explicit simulated time.
+"""
+
+import math
+import os
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common as mav
+
+from hexa_offboard.airframe import load_airframe
+from hexa_offboard.errors import ConfigError
+from hexa_offboard.motors import MotorMap
+from sim.autopilot import Autopilot, decode_custom_mode
+from sim.config import DirectionFaults, Event, config_from_data, load_config, parse_event_spec
+from sim.core import SimCore
+from sim.faults import DelayLine, make_rngs
+from sim.params import ParamTable
+from sim.vehicle import Vehicle
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+AIRFRAME = os.path.join(ROOT, "config", "airframes", "tilted_hex_1p5kg.yaml")
+G = 9.81
+
+
+@pytest.fixture(scope="module")
+def airframe():
+    return load_airframe(AIRFRAME)
+
+
+def hover_command(airframe, factor=1.0):
+    """Equal commands whose total upward thrust is `factor` times the weight."""
+    up = -airframe.effectiveness[5]  # the upward share of each rotor's thrust
+    per_rotor = factor * airframe.mass * G / up.sum()
+    return float(MotorMap.from_airframe(airframe).thrust_to_command(np.full(airframe.n_rotors, per_rotor))[0])
+
+
+def test_equal_thrusts_of_default_airframe_give_a_pure_upward_force(airframe):
+    w = airframe.effectiveness @ np.ones(airframe.n_rotors)
+    assert np.allclose(w[:5], 0.0, atol=1e-12)  # no torque, no horizontal force
+    assert w[5] < -1.0  # along -z FRD: up
+    # And through the motor map: equal commands are equal thrusts.
+    thrusts = MotorMap.from_airframe(airframe).command_to_thrust(np.full(6, 0.6))
+    assert np.allclose(thrusts, thrusts[0]) and thrusts[0] > 0
+
+
+def test_vehicle_rests_on_the_ground_and_reads_one_g(airframe):
+    v = Vehicle(airframe)
+    for _ in range(2000):
+        v.step(0.001)
+    assert v.landed and v.state.p[2] == 0.0 and v.touchdowns == 0
+    assert np.allclose(v.specific_force, [0.0, 0.0, -G])
+
+
+def test_climb_acceleration_matches_thrust_minus_weight(airframe):
+    v = Vehicle(airframe, motor_time_constant=0.0)
+    u = 0.7
+    v.set_commands(np.full(6, u))
+    total_up = 6 * airframe.thrust_max[0] * u * u * -airframe.effectiveness[5, 0]
+    a_up = total_up / airframe.mass - G
+    T = 0.5
+    for _ in range(500):
+        v.step(0.001)
+    assert not v.landed
+    assert -v.state.p[2] == pytest.approx(0.5 * a_up * T * T, rel=1e-3)
+    assert np.allclose(v.state.p[:2], 0.0, atol=1e-9)
+    assert np.allclose(v.state.omega, 0.0, atol=1e-9)
+    assert np.allclose(v.specific_force, [0, 0, -total_up / airframe.mass], rtol=1e-6)
+
+
+def test_motor_lag_is_first_order(airframe):
+    tau = 0.05
+    v = Vehicle(airframe, motor_time_constant=tau)
+    v.set_commands(np.full(6, 0.5))
+    target = airframe.thrust_max[0] * 0.25
+    for _ in range(50):  # one time constant
+        v.step(0.001)
+    assert v.thrusts[0] == pytest.approx(target * (1 - math.exp(-1.0)), rel=1e-9)
+
+
+def test_weight_balanced_thrust_does_not_lift_off(airframe):
+    v = Vehicle(airframe, motor_time_constant=0.0)
+    up = -airframe.effectiveness[5, 0]
+    u = math.sqrt(0.999 * airframe.mass * G / (6 * up) / 12.0)
+    v.set_commands(np.full(6, u))
+    for _ in range(500):
+        v.step(0.001)
+    assert v.landed and v.state.p[2] == 0.0
+
+
+def test_touch_down_is_detected_and_ground_is_not_crossed(airframe):
+    v = Vehicle(airframe, motor_time_constant=0.0)
+    v.set_commands(np.full(6, 0.7))
+    for _ in range(300):
+        v.step(0.001)
+    v.stop_motors()
+    zs = []
+    for _ in range(3000):
+        v.step(0.001)
+        zs.append(v.state.p[2])
+    assert max(zs) <= 0.0
+    assert v.landed and v.touchdowns == 1
+    # It fell from its apex: the touch-down speed is sqrt(2 g h) for the height it reached.
+    apex = -min(zs)
+    assert v.last_touchdown_speed == pytest.approx(math.sqrt(2 * G * apex), rel=0.02)
+    assert np.allclose(v.state.R, np.eye(3), atol=1e-9)
+
+
+def test_ground_friction_holds_then_slides(airframe):
+    mu, m = 0.6, airframe.mass
+    held = Vehicle(airframe, ground_friction=mu, events=[Event("wind", 0.0, force=(0.9 * mu * m * G, 0, 0))])
+    for _ in range(500):
+        held.step(0.001)
+    assert held.landed and held.state.p[0] == 0.0
+    F = 1.5 * mu * m * G
+    slid = Vehicle(airframe, ground_friction=mu, events=[Event("wind", 0.0, force=(F, 0, 0))])
+    for _ in range(1000):
+        slid.step(0.001)
+    a = (F - mu * m * G) / m
+    assert slid.landed
+    assert slid.velocity_world()[0] == pytest.approx(a * 1.0, rel=1e-3)
+
+
+def test_world_impulse_changes_momentum_by_its_integral(airframe):
+    # An upward push of 40 N for 0.1 s on the disarmed vehicle: net (40 - m g) N while it acts.
+    ev = Event("impulse", 0.2, force=(0.0, 0.0, -40.0), duration=0.1)
+    v = Vehicle(airframe, events=[ev])
+    for _ in range(300):
+        v.step(0.001)
+    expected = (40.0 - airframe.mass * G) * 0.1 / airframe.mass
+    assert -v.velocity_world()[2] == pytest.approx(expected, rel=1e-6)
+
+
+def test_body_torque_event_spins_about_that_body_axis(airframe):
+    v = Vehicle(airframe, motor_time_constant=0.0, events=[Event("wrench", 0.0, torque=(0.0, 0.0, 0.02), frame="body")])
+    v.set_commands(np.full(6, hover_command(airframe, 1.2)))
+    for _ in range(500):
+        v.step(0.001)
+    assert not v.landed
+    Jz = airframe.inertia[2, 2]
+    assert v.state.omega[2] == pytest.approx(0.02 / Jz * 0.5, rel=0.02)
+
+
+def test_rotor_failure_event_removes_that_rotor(airframe):
+    v = Vehicle(airframe, motor_time_constant=0.0, events=[Event("rotor_failure", 0.1, rotor=2)])
+    v.set_commands(np.full(6, 0.7))
+    for _ in range(300):
+        v.step(0.001)
+    assert v.failed[1] and v.thrusts[1] == 0.0 and v.thrusts[0] > 0
+    # Without rotor 2 the remaining thrusts leave the torque of -M[:, 1] * thrust: it now rotates.
+    expected_tau = -airframe.effectiveness[:3, 1]
+    w = v.state.omega
+    assert np.linalg.norm(w) > 0.1
+    assert float(w @ expected_tau) > 0.0
+
+
+def test_wind_drag_pushes_towards_the_wind_velocity(airframe):
+    ev = Event("wind", 0.0, velocity=(5.0, 0.0, 0.0), drag=0.5)
+    v = Vehicle(airframe, motor_time_constant=0.0, events=[ev])
+    v.set_commands(np.full(6, hover_command(airframe, 1.1)))
+    for _ in range(1000):
+        v.step(0.001)
+    assert not v.landed and v.velocity_world()[0] > 0.5
+
+
+def test_autopilot_offboard_needs_a_stream_of_more_than_2_hz_for_a_second():
+    ap = Autopilot(ParamTable(), 6)
+    assert ap.command_set_mode(0.0, 1, 6, 0) == mav.MAV_RESULT_TEMPORARILY_REJECTED
+    for k in range(10):  # 1.8 s at 5 Hz but with a 0.6 s gap in the middle: warm-up restarts
+        ap.on_setpoint(0.2 * k + (0.4 if k >= 5 else 0.0), np.zeros(6))
+    assert ap.command_set_mode(2.2, 1, 6, 0) == mav.MAV_RESULT_TEMPORARILY_REJECTED
+    for t in np.arange(2.4, 3.6, 0.2):
+        ap.on_setpoint(float(t), np.zeros(6))
+    assert ap.command_set_mode(3.4, 1, 6, 0) == mav.MAV_RESULT_ACCEPTED
+    assert decode_custom_mode(ap.custom_mode) == (6, 0)
+
+
+def test_autopilot_mode_and_arming_answers():
+    ap = Autopilot(ParamTable(), 6)
+    assert ap.command_set_mode(0.0, 0, 6, 0) == mav.MAV_RESULT_DENIED  # no custom-mode flag
+    assert ap.command_set_mode(0.0, 1, 9, 0) == mav.MAV_RESULT_DENIED  # no such main mode
+    assert ap.command_set_mode(0.0, 1, 4, 4) == mav.MAV_RESULT_DENIED  # MISSION is not simulated
+    assert ap.command_set_mode(0.0, 1, 3, 0) == mav.MAV_RESULT_TEMPORARILY_REJECTED  # POSCTL, no RC
+    assert ap.command_arm(0.0, 0.5, 0, landed=True) == mav.MAV_RESULT_DENIED
+    assert ap.command_arm(0.0, 1, 0, landed=False) == mav.MAV_RESULT_TEMPORARILY_REJECTED
+    assert ap.command_arm(0.0, 1, 0, landed=True) == mav.MAV_RESULT_ACCEPTED and ap.armed
+    assert ap.command_arm(0.1, 0, 0, landed=False) == mav.MAV_RESULT_TEMPORARILY_REJECTED and ap.armed
+    assert ap.command_arm(0.1, 0, 21196, landed=False) == mav.MAV_RESULT_ACCEPTED and not ap.armed
+
+
+def test_autopilot_disarms_after_preflight_timeout_outside_offboard():
+    params = ParamTable({"COM_DISARM_PRFLT": 3.0})
+    ap = Autopilot(params, 6)
+    ap.command_arm(1.0, 1, 0, landed=True)
+    ap.update(3.9, landed=True)
+    assert ap.armed
+    ap.update(4.0, landed=True)
+    assert not ap.armed
+
+
+def test_delay_line_is_seeded_and_order_preserving():
+    def run(seed):
+        line = DelayLine(DirectionFaults(loss=0.3, latency=0.05, jitter=0.02), make_rngs(seed)["tx"])
+        kept = [i for i in range(1000) if line.push(i * 0.001, i)]
+        out = []
+        for k in range(1200):
+            out.extend(line.pop_due(k * 0.001))
+        return kept, out
+
+    kept, out = run(7)
+    assert out == kept  # never reordered, everything kept is delivered
+    assert 0.25 < 1 - len(kept) / 1000 < 0.35
+    assert run(7)[0] == kept and run(8)[0] != kept
+
+
+def test_delay_line_never_delivers_early():
+    line = DelayLine(DirectionFaults(latency=0.1, jitter=0.05), make_rngs(1)["rx"])
+    for i in range(100):
+        line.push(i * 0.01, i * 0.01)
+    for k in range(300):
+        now = k * 0.01
+        for sent in line.pop_due(now):
+            assert now - sent >= 0.1 - 1e-12
+
+
+def test_core_failsafe_lands_and_disarms_without_sockets():
+    cfg = config_from_data({"airframe": AIRFRAME}, "test", ROOT)
+    core = SimCore(cfg)
+    ap, v = core.autopilot, core.vehicle
+    for _ in range(120):
+        ap.on_setpoint(core.time, np.full(6, 0.62))
+        core.advance(core.time + 0.01)
+    assert ap.command_set_mode(core.time, 1, 6, 0) == mav.MAV_RESULT_ACCEPTED
+    assert ap.command_arm(core.time, 1, 0, v.landed) == mav.MAV_RESULT_ACCEPTED
+    for _ in range(150):
+        ap.on_setpoint(core.time, np.full(6, 0.62))
+        core.advance(core.time + 0.01)
+    last = core.time
+    assert v.state.p[2] < -0.3
+    core.advance(last + 1.05)
+    assert ap.mode_name == "AUTO.LAND" and ap.failsafe
+    core.advance(core.time + 20.0)
+    assert not ap.armed and v.landed and v.touchdowns == 1
+    assert v.last_touchdown_speed < 2 * core.params["MPC_LAND_SPEED"]
+
+
+def test_sitl_yaml_loads_and_ignores_other_sections(tmp_path):
+    cfg = load_config(os.path.join(ROOT, "config", "sitl.yaml"))
+    assert cfg.airframe.name == "tilted-hex-1.5kg"
+    assert cfg.link("companion").send_to == ("127.0.0.1", 14540)
+    assert cfg.link("companion").bind == ("127.0.0.1", 14580)
+    assert cfg.link("gcs").send_to == ("127.0.0.1", 14550)
+    f = tmp_path / "d.yaml"
+    f.write_text(f"airframe: {AIRFRAME}\nservice: {{anything: 1}}\nsimulator: {{physics_rate: 2000}}\n")
+    assert load_config(str(f)).physics_rate == 2000
+
+
+def test_standalone_yaml_and_strict_keys(tmp_path):
+    f = tmp_path / "s.yaml"
+    f.write_text(f"airframe: {AIRFRAME}\npacing: {{mode: lockstep}}\n")
+    assert load_config(str(f)).pacing == "lockstep"
+    bad = tmp_path / "b.yaml"
+    bad.write_text(f"airframe: {AIRFRAME}\nsimulator: {{faults: {{rx: {{los: 0.1}}}}}}\n")
+    with pytest.raises(ConfigError) as exc:
+        load_config(str(bad))
+    assert exc.value.key == "simulator.faults.rx.los"
+    with pytest.raises(ConfigError) as exc:
+        config_from_data({"airframe": AIRFRAME, "simulator": {"params": {"COM_OF_LOSS": 1}}}, "x", ROOT)
+    assert "COM_OF_LOSS" in str(exc.value)
+
+
+def test_event_spec_from_the_command_line(airframe):
+    ev = parse_event_spec("type=impulse at=5 force=0,2,0 duration=0.05", airframe.n_rotors)
+    assert ev == Event("impulse", 5.0, force=(0.0, 2.0, 0.0), duration=0.05)
+    with pytest.raises(ConfigError):
+        parse_event_spec("type=rotor_failure at=1 rotor=7", airframe.n_rotors)
+    with pytest.raises(ConfigError):
+        parse_event_spec("type=impulse at=1 forc=1,2,3", airframe.n_rotors)
