@@ -76,11 +76,12 @@ class MavClient:
         self.received.extend(out)
         return out
 
-    def wait_for(self, kind: str, predicate=None, timeout: float = 10.0, tick=None):
-        """The first `kind` message (matching predicate) to arrive; `tick()` is called between
-        polls (lockstep needs the client to move time). Raises TimeoutError."""
+    def wait_for(self, kind: str, predicate=None, timeout: float = 10.0, tick=None, since: int | None = None):
+        """The first `kind` message (matching predicate) received after index `since` of
+        `received` (default: from now on); `tick()` is called between polls (lockstep needs the
+        client to move time). Raises TimeoutError."""
         deadline = time.monotonic() + timeout
-        seen = len(self.received)
+        seen = len(self.received) if since is None else since
         while time.monotonic() < deadline:
             self.poll(0.0 if tick else 0.05)
             for m in self.received[seen:]:  # including what tick() read

@@ -109,10 +109,10 @@ class SimCore:
         while self.time + 0.5 * dt <= until:
             self._deliver_due()
             self._update_autopilot()
+            self._telemetry()  # the state at self.time, before the step leaves it
+            self._flush_tx()
             v.step(dt)
             self.time = v.time
-            self._telemetry()
-            self._flush_tx()
         self._deliver_due()
         self._flush_tx()
 
@@ -163,6 +163,10 @@ class SimCore:
                 self.counters.rx_malformed += 1
                 lk.parser = _fresh_parser(self.cfg)
                 continue
+            if lk.parser.buf_len() > 0:
+                # A datagram is a unit: a truncated packet at its end must not swallow the next one.
+                self.counters.rx_malformed += 1
+                _discard_partial(lk.parser)
             for msg in msgs:
                 if msg.get_type() == "BAD_DATA":
                     self.counters.rx_malformed += 1
@@ -225,6 +229,13 @@ class SimCore:
         if now + 1e-12 >= self._next_control:
             self._next_control = now + self.autoflight.period
             v.set_commands(self.autoflight.commands(v.state, now, self.params["MPC_LAND_SPEED"]))
+
+
+def _discard_partial(parser) -> None:
+    parser.buf = bytearray()
+    parser.buf_index = 0
+    parser.expected_length = mav.HEADER_LEN_V1 + 2
+    parser.have_prefix_error = False
 
 
 def _fresh_parser(cfg):

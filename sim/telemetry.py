@@ -48,11 +48,11 @@ STREAM_NAMES = {v: k for k, v in STREAM_IDS.items()}
 
 
 def _ms(t: float) -> int:
-    return int(t * 1000.0) & 0xFFFFFFFF
+    return int(round(t * 1000.0)) & 0xFFFFFFFF  # round: t is a sum of steps, 0.0199999...
 
 
 def _us(t: float) -> int:
-    return int(t * 1e6)
+    return int(round(t * 1e6))
 
 
 def heartbeat(core, m):

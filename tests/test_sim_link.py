@@ -1,0 +1,155 @@
+"""The simulator over real UDP on 127.0.0.1, talked to with pymavlink as a client would.
+
+Lockstep pacing (each client datagram = one 10 ms step) makes the message counts exact functions
+of simulated time, so rates are checked by counting over a simulated window, never by timing.
+"""
+
+import math
+
+import pytest
+from pymavlink.dialects.v20 import common as mav
+
+from sim import SimulatorThread
+from sim.autopilot import decode_custom_mode
+from sim.client import MavClient, loopback_config
+
+STEP = 0.01
+
+
+@pytest.fixture
+def link():
+    client = MavClient()
+    handle = SimulatorThread(loopback_config(client.port, lockstep_step=STEP)).start()
+    client.connect(handle.addresses["companion"])
+    yield client, handle
+    handle.stop()
+    client.close()
+
+
+def run_for(client, seconds, *msgs):
+    t = math.nan
+    for _ in range(int(round(seconds / STEP))):
+        t = client.tick(*msgs)
+    return t
+
+
+def command(client, cmd, *params, tick_msgs=()):
+    """Send a COMMAND_LONG and return its ACK; what came with the ACK stays in client.received."""
+    client.mark = len(client.received)
+    client.command_long(cmd, *params)
+    return client.wait_for("COMMAND_ACK", lambda m: m.command == cmd, tick=lambda: client.tick(*tick_msgs))
+
+
+def test_heartbeat_identity_like_px4_sitl(link):
+    client, _ = link
+    hb = client.wait_for("HEARTBEAT", tick=client.tick)
+    assert (hb.get_srcSystem(), hb.get_srcComponent()) == (1, 1)
+    assert hb.type == mav.MAV_TYPE_HEXAROTOR and hb.autopilot == mav.MAV_AUTOPILOT_PX4
+    assert hb.base_mode & mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    assert not hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
+    assert decode_custom_mode(hb.custom_mode) == (4, 3)  # AUTO.LOITER (HOLD) at boot
+    assert hb.system_status == mav.MAV_STATE_STANDBY
+    assert hb.get_msgbuf()[0] == 0xFD  # MAVLink 2 framing
+
+
+def test_streams_arrive_at_their_configured_rates(link):
+    client, handle = link
+    run_for(client, 4.0)
+    rates = handle.simulator.config.link("companion").streams_hz
+    counts = {k: len(client.of(k)) for k in rates}
+    for name, hz in rates.items():
+        assert counts[name] == pytest.approx(hz * 4.0, rel=0.1, abs=1.5), name
+    # Stamps advance with simulated time: 50 Hz attitude is 20 ms apart.
+    stamps = [m.time_boot_ms for m in client.of("ATTITUDE_QUATERNION")]
+    gaps = {b - a for a, b in zip(stamps, stamps[1:])}
+    assert gaps == {20}
+
+
+def test_set_message_interval_changes_a_rate_at_run_time(link):
+    client, _ = link
+    ack = command(client, mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 100000)
+    assert ack.result == mav.MAV_RESULT_ACCEPTED
+    client.clear()
+    run_for(client, 2.0)
+    assert len(client.of("ATTITUDE_QUATERNION")) == pytest.approx(20, abs=1.5)
+    command(client, mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, -1)
+    client.clear()
+    run_for(client, 1.0)
+    assert client.of("ATTITUDE_QUATERNION") == []
+    command(client, mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, 0)
+    client.clear()
+    run_for(client, 1.0)
+    assert len(client.of("ATTITUDE_QUATERNION")) == pytest.approx(50, abs=1.5)
+    ack = command(client, mav.MAV_CMD_GET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION)
+    iv = client.wait_for("MESSAGE_INTERVAL", tick=client.tick, since=client.mark)
+    assert ack.result == mav.MAV_RESULT_ACCEPTED and iv.interval_us == 20000
+    # A message the simulator does not produce cannot be streamed.
+    ack = command(client, mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_GPS_RAW_INT, 100000)
+    assert ack.result == mav.MAV_RESULT_DENIED
+
+
+def test_autopilot_version_on_request_message_and_legacy_request(link):
+    client, _ = link
+    ack = command(client, mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_AUTOPILOT_VERSION)
+    assert ack.result == mav.MAV_RESULT_ACCEPTED
+    v = client.wait_for("AUTOPILOT_VERSION", tick=client.tick, since=client.mark)
+    assert v.capabilities & mav.MAV_PROTOCOL_CAPABILITY_MAVLINK2
+    assert v.flight_sw_version >> 24 == 1
+    ack = command(client, mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1)
+    assert ack.result == mav.MAV_RESULT_ACCEPTED
+    assert client.wait_for("AUTOPILOT_VERSION", tick=client.tick, since=client.mark).uid == v.uid
+    ack = command(client, mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_GPS_RAW_INT)
+    assert ack.result == mav.MAV_RESULT_DENIED
+
+
+def test_timesync_is_answered_with_simulated_time(link):
+    client, _ = link
+    t1 = client.tick()
+    t2 = run_for(client, 0.5)
+    assert t2 - t1 == pytest.approx(0.5, abs=1e-6)  # 50 more steps of 10 ms
+
+
+def test_parameter_protocol_list_read_set(link):
+    client, _ = link
+    client.send(client.mav.param_request_list_encode(1, 1))
+    run_for(client, 0.05)
+    values = client.of("PARAM_VALUE")
+    count = values[0].param_count
+    assert len(values) == count and sorted(v.param_index for v in values) == list(range(count))
+    names = {v.param_id: v for v in values}
+    assert names["COM_OF_LOSS_T"].param_value == pytest.approx(1.0)
+
+    client.clear()
+    client.send(client.mav.param_request_read_encode(1, 1, b"COM_OF_LOSS_T", -1))
+    by_name = client.wait_for("PARAM_VALUE", tick=client.tick)
+    client.send(client.mav.param_request_read_encode(1, 1, b"", by_name.param_index))
+    by_index = client.wait_for("PARAM_VALUE", tick=client.tick)
+    assert by_name.param_id == by_index.param_id == "COM_OF_LOSS_T"
+
+    client.send(client.mav.param_set_encode(1, 1, b"COM_OF_LOSS_T", 2.5, mav.MAV_PARAM_TYPE_REAL32))
+    assert client.wait_for("PARAM_VALUE", tick=client.tick).param_value == pytest.approx(2.5)
+    client.send(client.mav.param_set_encode(1, 1, b"COM_OF_LOSS_T", 1e6, mav.MAV_PARAM_TYPE_REAL32))
+    assert client.wait_for("PARAM_VALUE", tick=client.tick).param_value == pytest.approx(2.5)  # refused
+
+
+def test_unknown_command_is_unsupported(link):
+    client, _ = link
+    assert command(client, 31999).result == mav.MAV_RESULT_UNSUPPORTED
+    assert command(client, mav.MAV_CMD_NAV_TAKEOFF).result == mav.MAV_RESULT_UNSUPPORTED
+
+
+def test_garbage_foreign_and_absurd_packets_are_dropped_and_counted(link):
+    client, handle = link
+    client.tick()
+    before = handle.snapshot().counters
+    client.send_raw(b"\xfd\x09garbage-that-is-not-mavlink" * 3)
+    client.command_long(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1, target=(7, 1))  # another system
+    client.send(client.actuator_target([5.0] * 6))  # absurd: beyond -1..1
+    client.send(client.actuator_target([math.inf] * 6))
+    run_for(client, 0.1)
+    after = handle.snapshot().counters
+    assert after["rx_malformed"] > before["rx_malformed"]
+    assert after["rx_foreign"] == before["rx_foreign"] + 1
+    assert after["rx_rejected"] == before["rx_rejected"] + 2
+    assert client.of("COMMAND_ACK") == []  # nothing answered the foreign command
+    assert command(client, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0).result == mav.MAV_RESULT_ACCEPTED  # still alive
