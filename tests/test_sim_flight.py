@@ -1,0 +1,176 @@
+"""Offboard flight against the simulator over UDP: the PX4 handshake, lift, yaw, failsafe.
+
+Lockstep pacing: each datagram the client sends (setpoint + TIMESYNC) is one 10 ms step, so
+"streamed for a second" means 100 datagrams, whatever the machine's load.
+"""
+
+import math
+
+import numpy as np
+import pytest
+from pymavlink.dialects.v20 import common as mav
+
+from hexa_offboard.motors import MotorMap
+from sim import SimulatorThread
+from sim.autopilot import decode_custom_mode
+from sim.client import MavClient, loopback_config
+
+STEP = 0.01
+
+
+@pytest.fixture
+def link():
+    client = MavClient()
+    handle = SimulatorThread(loopback_config(client.port, lockstep_step=STEP)).start()
+    client.connect(handle.addresses["companion"])
+    yield client, handle
+    handle.stop()
+    client.close()
+
+
+def stream(client, seconds, setpoint):
+    t = math.nan
+    for _ in range(int(round(seconds / STEP))):
+        t = client.tick(setpoint)
+    return t
+
+
+def command(client, cmd, *params, setpoint=None):
+    client.command_long(cmd, *params)
+    msgs = () if setpoint is None else (setpoint,)
+    return client.wait_for("COMMAND_ACK", lambda m: m.command == cmd, tick=lambda: client.tick(*msgs)).result
+
+
+def last_heartbeat(client):
+    return client.wait_for("HEARTBEAT", tick=client.tick)
+
+
+def enter_offboard_armed(client, setpoint):
+    stream(client, 1.05, setpoint)
+    assert command(client, mav.MAV_CMD_DO_SET_MODE, 1, 6, setpoint=setpoint) == mav.MAV_RESULT_ACCEPTED
+    assert command(client, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1, setpoint=setpoint) == mav.MAV_RESULT_ACCEPTED
+
+
+def test_offboard_handshake_and_its_denials(link):
+    client, handle = link
+    idle = client.actuator_target([0.0] * 6)
+    # No setpoints yet: PX4 refuses the switch (TEMPORARILY_REJECTED) and says why.
+    assert command(client, mav.MAV_CMD_DO_SET_MODE, 1, 6) == mav.MAV_RESULT_TEMPORARILY_REJECTED
+    assert any("Offboard" in m.text for m in client.of("STATUSTEXT"))
+    # Half a second of streaming is not enough.
+    stream(client, 0.5, idle)
+    assert command(client, mav.MAV_CMD_DO_SET_MODE, 1, 6, setpoint=idle) == mav.MAV_RESULT_TEMPORARILY_REJECTED
+    # Modes that need RC, modes not simulated, no custom-mode flag.
+    assert command(client, mav.MAV_CMD_DO_SET_MODE, 1, 3, setpoint=idle) == mav.MAV_RESULT_TEMPORARILY_REJECTED
+    assert command(client, mav.MAV_CMD_DO_SET_MODE, 1, 4, 4, setpoint=idle) == mav.MAV_RESULT_DENIED
+    assert command(client, mav.MAV_CMD_DO_SET_MODE, 0, 6, setpoint=idle) == mav.MAV_RESULT_DENIED
+    stream(client, 0.6, idle)
+    assert command(client, mav.MAV_CMD_DO_SET_MODE, 1, 6, setpoint=idle) == mav.MAV_RESULT_ACCEPTED
+    hb = client.wait_for("HEARTBEAT", tick=lambda: client.tick(idle))
+    assert decode_custom_mode(hb.custom_mode)[0] == 6 and not hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED
+    # Disarmed in OFFBOARD, the setpoints do not reach the motors.
+    client.clear()
+    stream(client, 0.2, client.actuator_target([0.8] * 6))
+    assert all(m.active == 0 for m in client.of("ACTUATOR_OUTPUT_STATUS"))
+    assert np.all(np.isnan(handle.snapshot().commands))
+    assert command(client, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1, setpoint=idle) == mav.MAV_RESULT_ACCEPTED
+    hb = client.wait_for("HEARTBEAT", tick=lambda: client.tick(idle))
+    assert hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED and hb.system_status == mav.MAV_STATE_ACTIVE
+
+
+def test_equal_commands_lift_the_vehicle_straight_up(link):
+    client, handle = link
+    up = client.actuator_target([0.65] * 6)
+    enter_offboard_armed(client, up)
+    client.clear()
+    stream(client, 1.0, up)
+    pos = [m for m in client.of("LOCAL_POSITION_NED")]
+    assert pos[-1].z < pos[0].z - 0.2  # NED z decreases: it climbs
+    assert pos[-1].vz < 0
+    assert abs(pos[-1].x) < 1e-6 and abs(pos[-1].y) < 1e-6  # a pure upward force
+    att = client.of("ATTITUDE_QUATERNION")[-1]
+    assert abs(att.yawspeed) < 1e-6 and abs(att.rollspeed) < 1e-6
+    outputs = client.of("ACTUATOR_OUTPUT_STATUS")[-1]
+    assert outputs.active == 0b111111 and outputs.actuator[0] == pytest.approx(0.65, abs=1e-6)
+    assert handle.snapshot().position[2] < 0
+
+
+def test_yaw_torque_turns_the_vehicle_in_the_ned_positive_sense(link):
+    client, handle = link
+    af = handle.simulator.config.airframe
+    M = af.effectiveness
+    tau_z = 0.05  # N m about +z FRD (down): a positive NED yaw rate, clockwise seen from above
+    lift = 1.2 * af.mass * 9.81
+    thrusts = np.linalg.pinv(M) @ np.array([0.0, 0.0, tau_z, 0.0, 0.0, -lift])
+    commands = MotorMap.from_airframe(af).thrust_to_command(thrusts)
+    sp = client.actuator_target(commands.tolist())
+    enter_offboard_armed(client, sp)
+    t_armed = client.tick(sp)
+    client.clear()
+    t_end = stream(client, 1.0, sp)
+    att = client.of("ATTITUDE_QUATERNION")
+    assert att[-1].yawspeed > 0.2
+    w, x, y, z = att[-1].q1, att[-1].q2, att[-1].q3, att[-1].q4
+    yaw = math.atan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    assert yaw > 0.05
+    # Rate = torque impulse / Jz: the torque acts from lift-off (a few motor time constants
+    # after arming; on the ground friction holds the yaw) until the last sample.
+    full = tau_z / af.inertia[2, 2] * (t_end - t_armed)
+    assert 0.85 * full < att[-1].yawspeed <= full
+
+
+def test_setpoint_loss_triggers_failsafe_descent_touchdown_and_disarm(link):
+    client, handle = link
+    client.send(client.mav.param_set_encode(1, 1, b"COM_OF_LOSS_T", 0.5, mav.MAV_PARAM_TYPE_REAL32))
+    assert client.wait_for("PARAM_VALUE", tick=client.tick).param_value == pytest.approx(0.5)
+    up = client.actuator_target([0.6] * 6)
+    enter_offboard_armed(client, up)
+    t_last = stream(client, 1.2, up)
+    height = -handle.snapshot().position[2]
+    assert height > 0.3
+    # Silence (only the TIMESYNC clock ticks): the failsafe after COM_OF_LOSS_T, then the landing.
+    client.clear()
+    fs = client.wait_for("STATUSTEXT", lambda m: "Failsafe" in m.text, tick=client.tick, timeout=20)
+    assert fs.severity <= mav.MAV_SEVERITY_CRITICAL
+    t_fs = client.tick()
+    assert t_fs - t_last >= 0.5
+    hb = client.wait_for("HEARTBEAT", tick=client.tick)
+    assert decode_custom_mode(hb.custom_mode) == (4, 6)  # AUTO.LAND
+    assert hb.system_status == mav.MAV_STATE_CRITICAL
+    client.wait_for("STATUSTEXT", lambda m: "disarmed" in m.text, tick=client.tick, timeout=30)
+    snap = handle.snapshot()
+    assert not snap.armed and snap.landed and snap.position[2] == 0.0
+    assert snap.touchdowns == 1
+    # It flew down: the descent rate seen in telemetry stayed near MPC_LAND_SPEED (0.7 m/s).
+    vz = [m.vz for m in client.of("LOCAL_POSITION_NED") if m.z < -0.05]
+    assert max(vz) > 0.4 and max(vz[len(vz) // 2:]) < 1.2
+    hb = client.wait_for("HEARTBEAT", tick=client.tick)
+    assert not hb.base_mode & mav.MAV_MODE_FLAG_SAFETY_ARMED and hb.system_status == mav.MAV_STATE_STANDBY
+
+
+def test_do_set_actuator_drives_the_motors_in_offboard(link):
+    client, handle = link
+
+    def set_actuator(values, index=0):
+        return client.mav.command_long_encode(1, 1, mav.MAV_CMD_DO_SET_ACTUATOR, 0, *values, index)
+
+    sp = set_actuator([0.6] * 6)
+    stream(client, 1.05, sp)
+    assert all(a.result == mav.MAV_RESULT_ACCEPTED for a in client.of("COMMAND_ACK"))
+    assert command(client, mav.MAV_CMD_DO_SET_MODE, 1, 6, setpoint=sp) == mav.MAV_RESULT_ACCEPTED
+    assert command(client, mav.MAV_CMD_COMPONENT_ARM_DISARM, 1, setpoint=sp) == mav.MAV_RESULT_ACCEPTED
+    stream(client, 0.3, sp)
+    assert np.allclose(handle.snapshot().commands, 0.6)
+    # NaN leaves an actuator unchanged; a value beyond -1..1 is refused.
+    stream(client, 0.05, set_actuator([0.7, math.nan, math.nan, math.nan, math.nan, 0.5]))
+    assert np.allclose(handle.snapshot().commands, [0.7, 0.6, 0.6, 0.6, 0.6, 0.5])
+    client.clear()
+    client.tick(set_actuator([2.0] * 6))
+    ack = client.wait_for("COMMAND_ACK", tick=client.tick, since=0)
+    assert ack.result == mav.MAV_RESULT_DENIED
+    assert command(client, mav.MAV_CMD_DO_SET_ACTUATOR, 0, 0, 0, 0, 0, 0, 3) == mav.MAV_RESULT_DENIED  # no set 3
+    # Disarm in the air needs force.
+    assert command(client, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, setpoint=sp) == mav.MAV_RESULT_TEMPORARILY_REJECTED
+    assert command(client, mav.MAV_CMD_COMPONENT_ARM_DISARM, 0, 21196, setpoint=sp) == mav.MAV_RESULT_ACCEPTED
+    client.tick(sp)
+    assert np.all(np.isnan(handle.snapshot().commands))
