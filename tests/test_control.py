@@ -224,3 +224,20 @@ def test_gains_refuse_bad_matrices():
         Gains(np.eye(3), -1.0, np.eye(6))
     with pytest.raises(ValueError):
         Gains(np.eye(3), 1.0, -np.eye(6))
+
+
+def test_paper_simulation_converges_by_orders_of_magnitude():
+    """Section V set-up (non-hovering start, tumbling reference), sampled at 500 Hz, no disturbance."""
+    from hexa_offboard.simulation import simulate
+    from hexa_offboard.trajectory import PaperTrajectory
+
+    body = RigidBody(M, J, G_UP)
+    ctrl = GeometricController(PAPER_GAINS, M, J, G_UP)
+    s0 = RigidBodyState(exp_so3([0.6, -0.4, 0.3]), np.zeros(3), np.array([0.5, -0.5, 0.3]), np.array([0.5, 0.0, -0.5]))
+    res = simulate(body, ctrl, PaperTrajectory(1.0, 0.5, 1.0), s0, 0.002, 6.0)
+    phi = res.phi
+    assert phi[-1] < 1e-5 * phi[0]
+    # V = phi + 1/2 T_e^T I T_e at whole seconds: decreasing (sampling adds an O(dt) residual)
+    I6 = spatial_inertia(M, J)
+    V = phi + 0.5 * np.einsum("ij,jk,ik->i", res.twist_error, I6, res.twist_error)
+    assert np.all(np.diff(V[::500]) < 0.0)

@@ -1,0 +1,123 @@
+"""Offline closed-loop simulation: controller + rigid body + trajectory, with disturbances (pure, no I/O).
+
+Each step k (t_k = k dt): sample the reference at t_k, evaluate the controller on the state at
+t_k, pass the wrench through the optional `wrench_map` (allocation + motor model), add any
+disturbance, and integrate one RKMK4 step with that wrench held (a zero-order hold, as a digital
+controller does). The logs hold the values at t_0 .. t_N, N = round(duration / dt).
+
+    wrench_map(t, wrench (6,)) -> (applied wrench (6,), extras: dict[str, float | array])
+
+Disturbances are `Impulse`s: an angular (N m s) and/or linear (N s) impulse in body coordinates,
+delivered as a constant wrench impulse / dt during the one step that starts at the first t_k >=
+time, so the change of momentum equals the impulse whatever dt is.
+"""
+
+from __future__ import annotations
+
+import time as _time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from hexa_offboard.dynamics import RigidBody, RigidBodyState
+
+
+@dataclass(frozen=True)
+class Impulse:
+    time: float  # s
+    angular: tuple = (0.0, 0.0, 0.0)  # N m s, body
+    linear: tuple = (0.0, 0.0, 0.0)  # N s, body
+
+
+@dataclass
+class SimulationResult:
+    t: np.ndarray  # (N+1,) s
+    phi_rot: np.ndarray  # (N+1,) J, rotational part of eq. 36
+    phi_trans: np.ndarray  # (N+1,) J, translational part
+    twist_error: np.ndarray  # (N+1, 6) [rad/s; m/s], eq. 35
+    wrench: np.ndarray  # (N+1, 6) [N m; N], controller output (body)
+    applied: np.ndarray  # (N+1, 6) after the wrench map (== wrench without one), before disturbances
+    state: np.ndarray  # (N+1, 18) flat states (R row-major, p, omega, v)
+    impulses: tuple = ()
+    extras: dict = field(default_factory=dict)  # name -> (N+1, ...) arrays from the wrench map
+    wall_time_s: float = 0.0
+
+    @property
+    def phi(self) -> np.ndarray:
+        return self.phi_rot + self.phi_trans
+
+    @property
+    def position(self) -> np.ndarray:
+        return self.state[:, 9:12]
+
+    def final_state(self) -> RigidBodyState:
+        return RigidBodyState.from_flat(self.state[-1])
+
+
+def simulate(
+    body: RigidBody,
+    controller,
+    trajectory,
+    initial_state: RigidBodyState,
+    dt: float,
+    duration: float,
+    impulses=(),
+    wrench_map=None,
+    progress=None,
+) -> SimulationResult:
+    """Run the closed loop; `progress(fraction)` is called about every 1 % of the run."""
+    if not dt > 0.0:
+        raise ValueError(f"dt must be > 0, got {dt}")
+    if not duration >= 0.0:
+        raise ValueError(f"duration must be >= 0, got {duration}")
+    n = int(round(duration / dt))
+    kicks = {}
+    for imp in impulses:
+        k = int(np.ceil(imp.time / dt - 1e-9))
+        w = np.concatenate([imp.angular, imp.linear]) / dt
+        kicks[k] = kicks.get(k, np.zeros(6)) + w
+    kicks = {k: tuple(w.tolist()) for k, w in kicks.items()}
+
+    evaluate, sample, step = controller.evaluate_flat, trajectory.sample_flat, body.step_flat
+    states, outputs, applied_log = [], [], []
+    extras: dict[str, list] = {}
+    x = initial_state.flat()
+    every = max(1, n // 100)
+    wall0 = _time.perf_counter()
+    for k in range(n + 1):
+        t = k * dt
+        out = evaluate(x, sample(t))
+        states.append(x)
+        outputs.append(out)
+        w = out[0]
+        if wrench_map is not None:
+            w, more = wrench_map(t, np.array(w))
+            w = tuple(np.asarray(w, dtype=float).tolist())
+            applied_log.append(w)
+            for key, value in more.items():
+                extras.setdefault(key, []).append(value)
+        if k == n:
+            break
+        if k in kicks:
+            w = tuple(a + b for a, b in zip(w, kicks[k]))
+        x = step(x, w, dt)
+        if progress is not None and k % every == 0:
+            progress(k / n)
+    wall = _time.perf_counter() - wall0
+    if progress is not None:
+        progress(1.0)
+    wrenches = np.array([o[0] for o in outputs])
+    errors = [(o[1], o[2], *o[3]) for o in outputs]
+    e = np.array(errors)
+    return SimulationResult(
+        t=np.arange(n + 1) * dt,
+        phi_rot=e[:, 0],
+        phi_trans=e[:, 1],
+        twist_error=e[:, 2:8],
+        wrench=wrenches,
+        applied=np.array(applied_log) if applied_log else wrenches,
+        state=np.array(states),
+        impulses=tuple(impulses),
+        extras={key: np.array(v) for key, v in extras.items()},
+        wall_time_s=wall,
+    )
