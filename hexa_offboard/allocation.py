@@ -35,6 +35,8 @@ from hexa_offboard.errors import ConfigError
 # solver's arithmetic cannot overflow; no airframe is within many orders of magnitude of it.
 MAX_REQUEST_NORM = 1e9
 _RANK_TOL = 1e-9
+_ZERO6 = np.zeros(6)
+_ZERO6.flags.writeable = False  # shared by every exact result: nothing left unallocated
 
 
 class AllocationResult(NamedTuple):
@@ -137,10 +139,7 @@ class Allocator:
         self._Ma = Ma
         self._lo = self.thrust_min[act]
         self._hi = self.thrust_max[act]
-        self._mid = 0.5 * (self._lo + self._hi)
-        self._half = 0.5 * (self._hi - self._lo)
         rank = _rank(Ma) if act.size else 0
-        self._full_rank = rank == 6
         # M^-1 for a square invertible M, else the minimum-norm (least-squares) pseudo-inverse.
         if act.size == 6 and rank == 6:
             self._P = np.linalg.inv(Ma)
@@ -164,26 +163,150 @@ class Allocator:
         self._wrench_tol = 1e-9 * max(scale * bound * max(act.size, 1), 1.0)
         self._thrust_tol = 1e-12 * max(bound, 1.0)
         self._range = max(float(np.max(self._hi - self._lo)) if act.size else 1.0, 1.0)
+        self._build_fast_paths(rank)
         return wrench_capability(Ma, self._lo, self._hi, failed=tuple(int(i) for i in np.flatnonzero(self._failed)))
+
+    def _build_fast_paths(self, rank: int) -> None:
+        """Python-float data for the hot paths (a small numpy op costs about 1-2 us here).
+
+        Torque-first fast path, for working rotors with M of full column rank (six rotors, or
+        five after a failure) and rank(T) = 3: with the torque held, x = T^+ tau + Zc v where the
+        columns of Zc span null(T) and U Zc = Q has orthonormal columns, so the force error is
+        ||v - Q^T (f - U T^+ tau)||^2 + const: level 2 is a Euclidean projection in d = N - 3
+        dimensions onto the polytope the thrust box (and the gravity floor) cut out.
+        """
+        n = self.n_rotors
+        na = self._act.size
+        self._nosat = np.zeros(n, dtype=bool)
+        self._nosat.flags.writeable = False
+        self._exact_fn = _make_exact_fn(self._P, self._act, n, self._lo, self._hi) if rank == 6 else None
+        Ma = self._Ma
+        self._lo_l = self._lo.tolist()
+        self._hi_l = self._hi.tolist()
+        self._Mrows = Ma.tolist()
+        self._fast_none = self.priorities == "none" and na == 6 and rank == 6
+        if self._fast_none:
+            PD = (self._P / self._weights[None, :]).tolist()
+            self._Prows = self._P.tolist()
+            self._cons_all = [r for row in PD for r in (row, [-v for v in row])]
+            self._w_l = self._weights.tolist()
+        self._fast_qp = (
+            self.priorities == "torque_first" and 4 <= na <= 6 and rank == na and _rank(Ma[:3]) == 3
+        )
+        if not self._fast_qp:
+            return
+        T, U = Ma[:3], Ma[3:]
+        Tp = np.linalg.pinv(T)
+        Z = np.linalg.svd(T)[2][3:].T  # na x d, orthonormal basis of null(T)
+        Q, R = np.linalg.qr(U @ Z)
+        Zc = Z @ np.linalg.inv(R)
+        self._d = na - 3
+        self._Tp = Tp.tolist()
+        self._Zc = [tuple(r) for r in Zc.tolist()]
+        self._cons_v = [r for row in self._Zc for r in (row, tuple(-v for v in row))]
+        self._Qt = Q.T.tolist()  # d x 3
+        self._QUTp = (Q.T @ U @ Tp).tolist()  # d x 3
+        self._UTp = (U @ Tp).tolist()  # 3 x 3
+        self._Q = Q.tolist()  # 3 x d
 
     # -- the hot path
     def allocate(self, wrench, priority_force=None) -> AllocationResult:
-        w = wrench if type(wrench) is np.ndarray and wrench.dtype == np.float64 else np.asarray(wrench, dtype=float)
+        w = np.asarray(wrench, dtype=float)
+        wl = w.tolist()
         if w.shape != (6,):
             raise ConfigError(f"wrench must have 6 components [tau; f], got shape {w.shape}", source="allocator")
-        if self._full_rank:
-            with np.errstate(all="ignore"):
-                x = self._P @ w
-            # NaN fails this comparison, so a non-finite request always takes the slow path.
-            if np.max(np.abs(x - self._mid) - self._half) <= 0.0:
-                return self._result(x, w, exact=True)
-        if not np.all(np.isfinite(w)):
+        if self._exact_fn is not None:
+            # NaN fails the generated bound checks, so a non-finite request never returns here.
+            xs = self._exact_fn(*wl)
+            if xs is not None:
+                thrusts = np.array(xs)
+                self._last = thrusts
+                # exact: the allocated wrench is the request (to rounding)
+                return AllocationResult(thrusts, w.copy(), _ZERO6, self._nosat, True)
+        if not all(map(math.isfinite, wl)):
             return self._nonfinite_result(w)
         if priority_force is not None:
             priority_force = np.asarray(priority_force, dtype=float)
             if priority_force.shape != (3,) or not np.all(np.isfinite(priority_force)):
                 priority_force = None
+            else:
+                big = float(np.max(np.abs(priority_force)))
+                if big > MAX_REQUEST_NORM:  # keep its norm finite; only its direction and g matter
+                    priority_force = priority_force * (MAX_REQUEST_NORM / big)
+        if (self._fast_qp or self._fast_none) and max(map(abs, wl)) <= MAX_REQUEST_NORM:
+            res = self._fast_saturated(w, wl, priority_force)
+            if res is not None:
+                return res
         return self._saturated(w, priority_force)
+
+    def _fast_saturated(self, w, wl, priority_force):
+        """Level 2 as a small Euclidean projection (see _build_fast_paths) by the dual method.
+
+        Returns None when level 1 is not reachable (the projection's constraints are then
+        inconsistent) or on numerical doubt: the general solver runs instead.
+        """
+        lo, hi = self._lo_l, self._hi_l
+        if self._fast_none:
+            D = self._w_l
+            c = [D[k] * wl[k] for k in range(6)]
+            rhs = [v for l, h in zip(lo, hi) for v in (l, -h)]
+            z = _project(c, self._cons_all, rhs)
+            if z is None:
+                return None
+            y = [z[k] / D[k] for k in range(6)]
+            x = [r[0] * y[0] + r[1] * y[1] + r[2] * y[2] + r[3] * y[3] + r[4] * y[4] + r[5] * y[5] for r in self._Prows]
+        else:
+            t0, t1, t2, f0, f1, f2 = wl
+            xp = [r[0] * t0 + r[1] * t1 + r[2] * t2 for r in self._Tp]
+            c = [q[0] * f0 + q[1] * f1 + q[2] * f2 - (m[0] * t0 + m[1] * t1 + m[2] * t2)
+                 for q, m in zip(self._Qt, self._QUTp)]
+            rhs = [v for a, l, h in zip(xp, lo, hi) for v in (l - a, a - h)]
+            rows = self._cons_v
+            if priority_force is not None:
+                p0, p1, p2 = priority_force.tolist()
+                pn = math.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
+                if pn > 1e-12:
+                    n0, n1, n2 = p0 / pn, p1 / pn, p2 / pn
+                    g = min(n0 * f0 + n1 * f1 + n2 * f2, pn)
+                    fp = [m[0] * t0 + m[1] * t1 + m[2] * t2 for m in self._UTp]  # force of x_p
+                    Q = self._Q
+                    rows = rows + [tuple(n0 * Q[0][k] + n1 * Q[1][k] + n2 * Q[2][k] for k in range(self._d))]
+                    rhs.append(g - (n0 * fp[0] + n1 * fp[1] + n2 * fp[2]))
+            z = _project3(c, rows, rhs) if self._d == 3 else _project(c, rows, rhs)
+            if z is None:
+                return None
+            if self._d == 3:
+                z0, z1, z2 = z
+                x = [a + r0 * z0 + r1 * z1 + r2 * z2 for a, (r0, r1, r2) in zip(xp, self._Zc)]
+            else:
+                x = [a + sum(rk * zk for rk, zk in zip(r, z)) for a, r in zip(xp, self._Zc)]
+        na = len(x)
+        tol = self._thrust_tol * 1e3
+        sat = [False] * na
+        for i in range(na):
+            if x[i] >= hi[i] - tol:
+                x[i] = min(x[i], hi[i])  # rounding only: the projection keeps x in the box
+                sat[i] = True
+            elif x[i] <= lo[i] + tol:
+                x[i] = max(x[i], lo[i])
+                sat[i] = True
+        if na == 6:
+            x0, x1, x2, x3, x4, x5 = x
+            alloc = [m0 * x0 + m1 * x1 + m2 * x2 + m3 * x3 + m4 * x4 + m5 * x5 for m0, m1, m2, m3, m4, m5 in self._Mrows]
+        else:
+            alloc = [sum(mi * xi for mi, xi in zip(m, x)) for m in self._Mrows]
+        unalloc = [wl[k] - alloc[k] for k in range(6)]
+        exact = max(map(abs, unalloc)) <= self._wrench_tol
+        if self._all_active:
+            thrusts = np.array(x)
+            saturated = np.array(sat)
+        else:
+            thrusts = np.zeros(self.n_rotors)
+            thrusts[self._act] = x
+            saturated = np.zeros(self.n_rotors, dtype=bool)
+            saturated[self._act] = sat
+        self._last = thrusts
+        return AllocationResult(thrusts, np.array(alloc), np.array(unalloc), saturated, exact)
 
     def _result(self, x, w, exact: bool | None = None) -> AllocationResult:
         if self._all_active:
@@ -260,98 +383,340 @@ class Allocator:
             z[n + 1] = along + z[n] - e0[0]
             state[n] = -1 if z[n] == 0.0 else 0
             state[n + 1] = -1 if z[n + 1] == 0.0 else 0
-        for A, b in levels:
-            z, state = self._active_set(A, b, E, z, state, lo, hi)
-            E = np.vstack([E, A])
         if self._need_min_norm:
             # Level 3 over the thrusts only: the slacks are fixed by the thrusts and level 1.
             A3 = np.zeros((n, nz))
             A3[:, :n] = np.eye(n)
             E3 = np.zeros((self._range_rows.shape[0], nz))
             E3[:, :n] = self._range_rows
-            z, state = self._active_set(A3, np.zeros(n), np.vstack([E, E3]), z, state, lo, hi)
-        x = np.minimum(np.maximum(z[:n], self._lo), self._hi)  # rounding only: every step stays in the box
+            levels = levels + [(A3, np.zeros(n))]
+        zl, sl, lol, hil = z.tolist(), state.tolist(), lo.tolist(), hi.tolist()
+        El = E.tolist()
+        for k, (A, b) in enumerate(levels):
+            if k == 2:  # level 3 holds the wrench (independent rows) and the shortfall slack
+                El = E.tolist() + E3.tolist() + ([[0.0] * n + [1.0, 0.0]] if nz > n else [])
+            Al = A.tolist()
+            zl, sl, capped = _bounded_ls(Al, b.tolist(), El, zl, sl, lol, hil, self._range, self._thrust_tol, self._max_iter)
+            self.hit_iteration_limit += capped
+            El = El + Al
+        x = np.minimum(np.maximum(np.array(zl[:n]), self._lo), self._hi)  # rounding only: steps stay in the box
         return self._result(x, w, exact=None)
 
-    def _active_set(self, A, b, E, x, state, lo, hi):
-        """min ||A x - b||^2 over lo <= x <= hi with E x held at its current value.
 
-        Primal active set from the feasible x; `state` marks rotors held at a bound (-1 lower,
-        +1 upper, 0 free). Each step solves the KKT system of the free rotors; a bound is released
-        only on a negative multiplier, and the loop ends only when all multipliers certify
-        optimality (or, defensively, at the iteration cap, still feasible).
-        """
-        H = A.T @ A
-        Atb = A.T @ b
-        m = E.shape[0]
-        x = x.copy()
-        state = state.copy()
-        mult_tol = 1e-10 * (np.abs(H).max() * self._range + np.abs(Atb).max() + 1e-300)
-        step_tol = self._thrust_tol
-        for _ in range(self._max_iter):
-            g = H @ x - Atb
-            F = np.flatnonzero(state == 0)
-            nf = F.size
-            K = np.zeros((nf + m, nf + m))
-            K[:nf, :nf] = H[np.ix_(F, F)]
-            EF = E[:, F]
-            K[:nf, nf:] = EF.T
-            K[nf:, :nf] = EF
-            rhs = np.zeros(nf + m)
-            rhs[:nf] = -g[F]
-            sol = _solve_kkt(K, rhs)
-            p = sol[:nf]
-            mu = sol[nf:]
-            if nf == 0 or np.max(np.abs(p)) <= step_tol:
-                # Stationary on this working set: check the bound multipliers.
-                B = np.flatnonzero(state != 0)
-                if B.size == 0:
-                    return x, state
-                s = g[B] + E[:, B].T @ mu if m else g[B]
-                nu = -s * state[B]  # bound multipliers: s_i at a lower bound, -s_i at an upper one
-                k = int(np.argmin(nu))
-                if nu[k] >= -mult_tol:
-                    return x, state
-                state[B[k]] = 0
-                continue
-            # Longest step along p that stays in the box (at most the full step).
-            xF = x[F]
-            with np.errstate(divide="ignore", invalid="ignore"):
-                t = np.where(p > 0, (hi[F] - xF) / p, np.where(p < 0, (lo[F] - xF) / p, np.inf))
-            t = np.maximum(t, 0.0)
-            j = int(np.argmin(t))
-            alpha = t[j]
-            if alpha >= 1.0:
-                x[F] = xF + p
+def _bounded_ls(A, b, E, x, state, lo, hi, x_range, step_tol, max_iter):
+    """min ||A x - b||^2 over lo <= x <= hi with E x held at its current value (lists of floats).
+
+    Primal active set from the feasible x; `state[i]` is -1 / +1 for a variable held at its
+    lower / upper bound, 0 for a free one. Each step solves the KKT system of the free variables;
+    a bound is released only on a negative multiplier, and the loop ends when every bound
+    multiplier has the right sign: a KKT certificate, so the point is a minimiser. Returns
+    (x, state, capped); capped (the iteration cap, never seen in tests) still leaves x feasible.
+    In pure Python: the systems are at most ~16 x 16 and numpy's per-call cost dominates there.
+    """
+    nz = len(x)
+    k_rows = len(A)
+    m = len(E)
+    H = [[sum(A[r][i] * A[r][j] for r in range(k_rows)) for j in range(nz)] for i in range(nz)]
+    Atb = [sum(A[r][i] * b[r] for r in range(k_rows)) for i in range(nz)]
+    x = list(x)
+    state = list(state)
+    a_max = max((abs(v) for row in A for v in row), default=0.0)
+    b_max = max(map(abs, b), default=0.0)
+    h_max = max((abs(v) for row in H for v in row), default=0.0)
+    mult_tol = 1e-10 * (h_max * x_range + max(map(abs, Atb), default=0.0) + 1e-300)
+    obj_floor = (1e-13 * (a_max * x_range + b_max)) ** 2
+    for _ in range(max_iter):
+        res = [sum(a * v for a, v in zip(row, x)) - bi for row, bi in zip(A, b)]
+        obj = sum(v * v for v in res)
+        if obj <= obj_floor:
+            return x, state, False  # the level's target is met: nothing better exists
+        g = [sum(h * v for h, v in zip(row, x)) - c for row, c in zip(H, Atb)]
+        F = [i for i in range(nz) if state[i] == 0]
+        nf = len(F)
+        size = nf + m
+        K = [[0.0] * size for _ in range(size)]
+        for a_, i in enumerate(F):
+            Hi = H[i]
+            Ka = K[a_]
+            for c_, j in enumerate(F):
+                Ka[c_] = Hi[j]
+            for r in range(m):
+                Ka[nf + r] = K[nf + r][a_] = E[r][i]
+        rhs = [-g[i] for i in F] + [0.0] * m
+        sol = _solve_consistent(K, rhs)
+        p = sol[:nf]
+        mu = sol[nf:]
+        # The decrease of the objective along p is p'Hp (times 1/2); a singular Hessian lets p
+        # carry a zero-curvature direction, so stationarity is judged by the decrease, not by |p|.
+        decrease = sum(p[a_] * sum(K[a_][c_] * p[c_] for c_ in range(nf)) for a_ in range(nf))
+        if nf == 0 or decrease <= 1e-13 * obj or max(map(abs, p)) <= step_tol:
+            worst, k = -mult_tol, -1
+            for i in range(nz):
+                if state[i]:
+                    s = g[i] + sum(E[r][i] * mu[r] for r in range(m))
+                    nu = -s * state[i]  # the bound multiplier: s at a lower bound, -s at an upper
+                    if nu < worst:
+                        worst, k = nu, i
+            if k < 0:
+                return x, state, False
+            state[k] = 0
+            continue
+        # Longest step along p that stays in the box (at most the full step).
+        alpha, blk = 1.0, -1
+        for a_, i in enumerate(F):
+            pa = p[a_]
+            if pa > 0.0:
+                t = (hi[i] - x[i]) / pa
+            elif pa < 0.0:
+                t = (lo[i] - x[i]) / pa
             else:
-                x[F] = xF + alpha * p
-                i = F[j]
-                state[i] = 1 if p[j] > 0 else -1
-                x[i] = hi[i] if p[j] > 0 else lo[i]
-        self.hit_iteration_limit += 1
-        return x, state
+                continue
+            if t < alpha:
+                alpha, blk = max(t, 0.0), a_
+        for a_, i in enumerate(F):
+            x[i] += alpha * p[a_]
+        if blk >= 0:
+            i = F[blk]
+            if p[blk] > 0.0:
+                state[i], x[i] = 1, hi[i]
+            else:
+                state[i], x[i] = -1, lo[i]
+    return x, state, True
 
 
-def _solve_kkt(K, rhs):
-    """Solve the (possibly singular) KKT system; the minimum-norm solution when singular."""
-    if K.shape[0] == 0:
-        return rhs
-    try:
-        sol = np.linalg.solve(K, rhs)
-        if np.all(np.isfinite(sol)) and np.allclose(K @ sol, rhs, rtol=1e-9, atol=1e-12 * (np.abs(rhs).max() + 1.0)):
-            return sol
-    except np.linalg.LinAlgError:
-        pass
-    return np.linalg.lstsq(K, rhs, rcond=None)[0]
+def _solve_consistent(K, rhs):
+    """A solution of the symmetric, consistent (possibly singular) system K y = rhs.
+
+    Gaussian elimination with partial pivoting; a column without a usable pivot is a free
+    variable set to 0 (the KKT systems here are always consistent: rhs is orthogonal to null(K)).
+    """
+    n = len(rhs)
+    if n == 0:
+        return []
+    M = [row[:] + [rhs[i]] for i, row in enumerate(K)]
+    scale = max(max(abs(v) for v in row) for row in M) or 1.0
+    tiny = 1e-12 * scale
+    pivots = []
+    r = 0
+    for col in range(n):
+        if r == n:
+            break
+        piv = max(range(r, n), key=lambda q: abs(M[q][col]))
+        if abs(M[piv][col]) <= tiny:
+            continue
+        M[r], M[piv] = M[piv], M[r]
+        Mr = M[r]
+        pv = Mr[col]
+        for q in range(r + 1, n):
+            Mq = M[q]
+            f = Mq[col] / pv
+            if f != 0.0:
+                for c in range(col, n + 1):
+                    Mq[c] -= f * Mr[c]
+        pivots.append(col)
+        r += 1
+    y = [0.0] * n
+    for row in range(len(pivots) - 1, -1, -1):
+        col = pivots[row]
+        Mr = M[row]
+        acc = Mr[n] - sum(Mr[c] * y[c] for c in range(col + 1, n))
+        y[col] = acc / Mr[col]
+    return y
 
 
-def _orthonormal_complement(n):
-    """3 x 2 orthonormal basis of the plane perpendicular to the unit vector n."""
-    a = np.array([1.0, 0.0, 0.0]) if abs(n[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
-    q1 = np.cross(n, a)
-    q1 /= np.linalg.norm(q1)
-    q2 = np.cross(n, q1)
-    return np.column_stack([q1, q2])
+def _make_exact_fn(P, act, n, lo, hi):
+    """Straight-line Python for x = P w with the box check: about 1.5 us against ~8 us in numpy.
+
+    Returns f(w0..w5) -> the N thrusts as a list (0.0 for failed rotors), or None when any thrust
+    is not strictly inside its limits (or is NaN).
+    """
+    lines = ["def exact(w0, w1, w2, w3, w4, w5):"]
+    out = ["0.0"] * n
+    for k, i in enumerate(act):
+        terms = " + ".join(f"{float(P[k, j])!r} * w{j}" for j in range(6))
+        lines.append(f"    x{k} = {terms}")
+        lines.append(f"    if not ({float(lo[k])!r} < x{k} < {float(hi[k])!r}):")
+        lines.append("        return None")
+        out[int(i)] = f"x{k}"
+    lines.append(f"    return [{', '.join(out)}]")
+    namespace: dict = {}
+    exec("\n".join(lines), namespace)  # noqa: S102 - generated from numbers we computed
+    return namespace["exact"]
+
+
+def _project(c, rows, rhs, max_iter: int = 60):
+    """argmin ||z - c||^2 subject to rows[j] . z >= rhs[j]: the dual active-set method of
+    Goldfarb and Idnani (1983), with the Hessian the identity.
+
+    Starts at the unconstrained minimum c and adds the most violated constraint until none is;
+    every iterate is dual feasible (multipliers >= 0, z - c = sum u_i a_i), so a stop with all
+    constraints met is the optimum. Returns None if the constraints are inconsistent, on the
+    iteration cap, or if the final KKT check fails (the caller then uses the general solver).
+    """
+    d = len(c)
+    z = list(c)
+    scale = 1.0 + max(map(abs, rhs)) + max(map(abs, c))
+    tol = 1e-12 * scale
+    active: list[int] = []
+    u: list[float] = []
+    for _ in range(max_iter):
+        worst, p = -tol, -1
+        for j, a in enumerate(rows):
+            s = sum(a[k] * z[k] for k in range(d)) - rhs[j]
+            if s < worst:
+                worst, p = s, j
+        if p < 0:
+            break
+        a_p = rows[p]
+        u_p = 0.0
+        while True:
+            q = len(active)
+            if q:
+                A = [rows[i] for i in active]
+                G = [[sum(ai[k] * aj[k] for k in range(d)) for aj in A] for ai in A]
+                r = _solve_small(G, [sum(ai[k] * a_p[k] for k in range(d)) for ai in A])
+                if r is None:
+                    return None
+                dz = [a_p[k] - sum(r[i] * A[i][k] for i in range(q)) for k in range(d)]
+            else:
+                r = []
+                dz = list(a_p)
+            t_dual, blk = math.inf, -1
+            for i in range(q):
+                if r[i] > 1e-14 and u[i] / r[i] < t_dual:
+                    t_dual, blk = u[i] / r[i], i
+            curv = sum(dz[k] * a_p[k] for k in range(d))
+            viol = sum(a_p[k] * z[k] for k in range(d)) - rhs[p]
+            if curv > 1e-12 * sum(v * v for v in a_p):
+                t_primal = max(-viol / curv, 0.0)
+                t = min(t_primal, t_dual)
+                z = [z[k] + t * dz[k] for k in range(d)]
+                u = [u[i] - t * r[i] for i in range(q)]
+                u_p += t
+                if t_primal <= t_dual:
+                    active.append(p)
+                    u.append(u_p)
+                    break
+            else:
+                if blk < 0:
+                    return None  # a_p is a combination of active normals that cannot be relaxed
+                t = t_dual
+                u = [u[i] - t * r[i] for i in range(q)]
+                u_p += t
+            del active[blk]
+            del u[blk]
+    else:
+        return None
+    # KKT check: stationarity z - c = sum u_i a_i with u >= 0 (feasibility was checked above).
+    for i in range(len(active)):
+        if u[i] < -1e-9 * scale:
+            return None
+    for k in range(d):
+        g = z[k] - c[k] - sum(u[i] * rows[active[i]][k] for i in range(len(active)))
+        if abs(g) > 1e-8 * scale:
+            return None
+    return z
+
+
+def _project3(c, rows, rhs, max_iter: int = 60):
+    """_project for 3-D with the arithmetic unrolled (the torque-first hot path); same method."""
+    z0, z1, z2 = c
+    scale = 1.0 + max(map(abs, rhs)) + abs(z0) + abs(z1) + abs(z2)
+    tol = 1e-12 * scale
+    active: list[int] = []
+    u: list[float] = []
+    for _ in range(max_iter):
+        worst, p = -tol, -1
+        j = 0
+        for a0, a1, a2 in rows:
+            s = a0 * z0 + a1 * z1 + a2 * z2 - rhs[j]
+            if s < worst:
+                worst, p = s, j
+            j += 1
+        if p < 0:
+            break
+        n0, n1, n2 = a_p = rows[p]
+        nn = n0 * n0 + n1 * n1 + n2 * n2
+        u_p = 0.0
+        while True:
+            q = len(active)
+            if q == 0:
+                r = ()
+                d0, d1, d2 = n0, n1, n2
+            else:
+                A = [rows[i] for i in active]
+                G = [[ai[0] * aj[0] + ai[1] * aj[1] + ai[2] * aj[2] for aj in A] for ai in A]
+                r = _solve_small(G, [ai[0] * n0 + ai[1] * n1 + ai[2] * n2 for ai in A])
+                if r is None:
+                    return None
+                d0, d1, d2 = n0, n1, n2
+                for ri, ai in zip(r, A):
+                    d0 -= ri * ai[0]
+                    d1 -= ri * ai[1]
+                    d2 -= ri * ai[2]
+            t_dual, blk = math.inf, -1
+            for i in range(q):
+                ri = r[i]
+                if ri > 1e-14 and u[i] / ri < t_dual:
+                    t_dual, blk = u[i] / ri, i
+            curv = d0 * n0 + d1 * n1 + d2 * n2
+            if curv > 1e-12 * nn:
+                viol = n0 * z0 + n1 * z1 + n2 * z2 - rhs[p]
+                t_primal = max(-viol / curv, 0.0)
+                t = t_primal if t_primal <= t_dual else t_dual
+                z0 += t * d0
+                z1 += t * d1
+                z2 += t * d2
+                for i in range(q):
+                    u[i] -= t * r[i]
+                u_p += t
+                if t_primal <= t_dual:
+                    active.append(p)
+                    u.append(u_p)
+                    break
+            else:
+                if blk < 0:
+                    return None
+                for i in range(q):
+                    u[i] -= t_dual * r[i]
+                u_p += t_dual
+            del active[blk]
+            del u[blk]
+    else:
+        return None
+    g0, g1, g2 = z0 - c[0], z1 - c[1], z2 - c[2]
+    for ui, i in zip(u, active):
+        if ui < -1e-9 * scale:
+            return None
+        a = rows[i]
+        g0 -= ui * a[0]
+        g1 -= ui * a[1]
+        g2 -= ui * a[2]
+    if max(abs(g0), abs(g1), abs(g2)) > 1e-8 * scale:
+        return None
+    return [z0, z1, z2]
+
+
+def _solve_small(G, h):
+    """Gaussian elimination with partial pivoting for the tiny Gram systems; None if singular."""
+    n = len(h)
+    A = [row[:] + [h[i]] for i, row in enumerate(G)]
+    for col in range(n):
+        piv = max(range(col, n), key=lambda r: abs(A[r][col]))
+        if abs(A[piv][col]) < 1e-14:
+            return None
+        A[col], A[piv] = A[piv], A[col]
+        pv = A[col][col]
+        for r in range(col + 1, n):
+            f = A[r][col] / pv
+            if f:
+                Ar, Ac = A[r], A[col]
+                for k in range(col, n + 1):
+                    Ar[k] -= f * Ac[k]
+    x = [0.0] * n
+    for i in range(n - 1, -1, -1):
+        x[i] = (A[i][n] - sum(A[i][k] * x[k] for k in range(i + 1, n))) / A[i][i]
+    return x
 
 
 def _rank(A) -> int:
