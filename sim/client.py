@@ -43,7 +43,11 @@ class MavClient:
     # -- sending --------------------------------------------------------------------------
     def send(self, *msgs) -> None:
         """All messages in one datagram."""
-        self.send_raw(b"".join(m.pack(self.mav) for m in msgs))
+        parts = []
+        for m in msgs:
+            parts.append(m.pack(self.mav))
+            self.mav.seq = (self.mav.seq + 1) % 256  # pack() does not advance the sequence
+        self.send_raw(b"".join(parts))
 
     def send_raw(self, data: bytes) -> None:
         self.sock.sendto(data, self.peer)
@@ -99,8 +103,8 @@ class MavClient:
         ts = req.ts1
         self.send(*msgs, req)
         deadline = time.monotonic() + timeout
-        while time.monotonic() < deadline:
-            for m in self.poll(0.05):
+        while (remaining := deadline - time.monotonic()) > 0:
+            for m in self.poll(min(0.05, remaining)):
                 if m.get_type() == "TIMESYNC" and m.ts1 == ts and m.tc1 != 0:
                     return m.tc1 * 1e-9
         return math.nan

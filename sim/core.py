@@ -133,7 +133,9 @@ class SimCore:
     def send(self, link: str, msg) -> None:
         """Queue a message on one link (through the transmit loss/latency model)."""
         lk = self.links[link]
-        data = msg.pack(lk.encoder)
+        enc = lk.encoder
+        data = msg.pack(enc)
+        enc.seq = (enc.seq + 1) % 256  # pack() leaves the sequence to MAVLink.send(), unused here
         if lk.peer is None:
             self.counters.tx_no_peer += 1
             return
