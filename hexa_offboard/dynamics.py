@@ -25,19 +25,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-# Below this |Theta|^2 (|Theta| < 0.045 rad) the exponential's coefficients use their Taylor
-# series to th^6: the first omitted term is th^8/9! < 1e-16, below rounding, and it saves the
-# sqrt, sin, cos and divisions in every stage at ordinary step sizes.
-_SERIES_TH2 = 2e-3
+# Below this |Theta|^2 (|Theta| < 0.01 rad, i.e. |omega| dt < 0.01) the exponential's coefficients
+# use their Taylor series to th^4; the first omitted term, th^6/7!, is below 2e-16 (rounding).
+# It saves a sqrt, a sin, a cos and two divisions in each of the four stages.
+_SERIES_TH2 = 1e-4
 
 
 def _exp_coeffs(th2: float) -> tuple[float, float]:
-    """(sin th / th, (1 - cos th) / th^2) for th^2 = |Theta|^2, by series when small."""
-    if th2 < _SERIES_TH2:
-        return (
-            1.0 - th2 * (1.0 / 6.0 - th2 * (1.0 / 120.0 - th2 / 5040.0)),
-            0.5 - th2 * (1.0 / 24.0 - th2 * (1.0 / 720.0 - th2 / 40320.0)),
-        )
+    """(sin th / th, (1 - cos th) / th^2) for th^2 = |Theta|^2 >= _SERIES_TH2."""
     th = math.sqrt(th2)
     return math.sin(th) / th, (1.0 - math.cos(th)) / th2
 
@@ -120,7 +115,7 @@ class RigidBody:
             self._Q = Q
         self._Jd = tuple(Jd.tolist())
         jx, jy, jz = self._Jd
-        self._euler = ((jy - jz) / jx, (jz - jx) / jy, (jx - jy) / jz)
+        self._consts = ((jy - jz) / jx, (jz - jx) / jy, (jx - jy) / jz, 1.0 / jx, 1.0 / jy, 1.0 / jz, 1.0 / self.mass)
 
     # -- numpy API ------------------------------------------------------------------------
     def acceleration(self, state: RigidBodyState, wrench) -> np.ndarray:
@@ -139,7 +134,7 @@ class RigidBody:
         """
         if not dt > 0.0:
             raise ValueError(f"dt must be > 0, got {dt}")
-        fw = (0.0, 0.0, 0.0) if force_world is None else tuple(np.asarray(force_world, dtype=float).tolist())
+        fw = None if force_world is None else tuple(np.asarray(force_world, dtype=float).tolist())
         x = self.step_flat(state.flat(), tuple(np.asarray(wrench, dtype=float).tolist()), dt, fw)
         return RigidBodyState.from_flat(x)
 
@@ -155,16 +150,21 @@ class RigidBody:
         return np.concatenate([L, P])
 
     # -- fast path ------------------------------------------------------------------------
-    def step_flat(self, x, w, h, force_world=(0.0, 0.0, 0.0)) -> tuple:
+    def step_flat(self, x, w, h, force_world=None) -> tuple:
         """RKMK4 step on flat tuples (see the module docstring for the layout)."""
+        if force_world is None:
+            a0 = self._g
+        else:
+            im = 1.0 / self.mass
+            a0 = (self._g[0] + force_world[0] * im, self._g[1] + force_world[1] * im, self._g[2] + force_world[2] * im)
         if self._Q is None:
-            return self._step_principal(x, w, h, force_world)
+            return self._step_principal(x, w, h, a0)
         Q = self._Q
         a = np.asarray(x, dtype=float)
         ww = np.asarray(w, dtype=float)
         xp = np.concatenate([(a[:9].reshape(3, 3) @ Q).ravel(), a[9:12], Q.T @ a[12:15], Q.T @ a[15:18]])
         wp = np.concatenate([Q.T @ ww[:3], Q.T @ ww[3:]])
-        y = np.array(self._step_principal(tuple(xp.tolist()), tuple(wp.tolist()), h, force_world))
+        y = np.array(self._step_principal(tuple(xp.tolist()), tuple(wp.tolist()), h, a0))
         R = y[:9].reshape(3, 3) @ Q.T
         # Q is orthonormal only to rounding and the same Q is applied every step, so its error
         # would accumulate linearly; one Newton-Schulz step puts R back on SO(3).
@@ -172,7 +172,7 @@ class RigidBody:
         out = np.concatenate([R.ravel(), y[9:12], Q @ y[12:15], Q @ y[15:18]])
         return tuple(out.tolist())
 
-    def _step_principal(self, x, w, h, force_world) -> tuple:
+    def _step_principal(self, x, w, h, a0) -> tuple:
         """RKMK4 step with the body axes along the principal axes of inertia.
 
         Classical RK4 tableau in the Munthe-Kaas form with the fewest commutators (Iserles,
@@ -185,19 +185,14 @@ class RigidBody:
         """
         r00, r01, r02, r10, r11, r12, r20, r21, r22, px, py, pz, wx, wy, wz, bx, by, bz = x
         tx, ty, tz, fx, fy, fz = w
-        m = self.mass
-        gx, gy, gz = self._g
         # Euler's equations in principal axes: omega_x' = (J_y - J_z)/J_x omega_y omega_z + tau_x/J_x.
-        ex, ey, ez = self._euler
-        jx, jy, jz = self._Jd
-        ux, uy, uz = tx / jx, ty / jy, tz / jz
+        ex, ey, ez, ijx, ijy, ijz, im = self._consts
+        ux, uy, uz = tx * ijx, ty * ijy, tz * ijz
         # World-frame constant acceleration (gravity + world force), body force per unit mass.
-        ax0 = gx + force_world[0] / m
-        ay0 = gy + force_world[1] / m
-        az0 = gz + force_world[2] / m
-        fx /= m
-        fy /= m
-        fz /= m
+        ax0, ay0, az0 = a0
+        fx *= im
+        fy *= im
+        fz *= im
         hh = 0.5 * h
         h6 = h / 6.0
         # World-frame velocity V = R v.
@@ -219,7 +214,12 @@ class RigidBody:
         d2z = ez * o2x * o2y + uz
         qx, qy, qz = hh * wx, hh * wy, hh * wz
         # A2 = a0 + R exp(Theta) f/m, exp(Theta) f by Rodrigues on the vector.
-        a, b = _exp_coeffs(qx * qx + qy * qy + qz * qz)
+        th2 = qx * qx + qy * qy + qz * qz
+        if th2 < _SERIES_TH2:
+            a = 1.0 - th2 * (1.0 / 6.0 - th2 / 120.0)
+            b = 0.5 - th2 * (1.0 / 24.0 - th2 / 720.0)
+        else:
+            a, b = _exp_coeffs(th2)
         cx, cy, cz = qy * fz - qz * fy, qz * fx - qx * fz, qx * fy - qy * fx
         sx = fx + a * cx + b * (qy * cz - qz * cy)
         sy = fy + a * cy + b * (qz * cx - qx * cz)
@@ -235,7 +235,12 @@ class RigidBody:
         c = 0.125 * h * h
         qx, qy, qz = hh * o2x + c * (wy * o2z - wz * o2y), hh * o2y + c * (wz * o2x - wx * o2z), hh * o2z + c * (wx * o2y - wy * o2x)
         # A3 = a0 + R exp(Theta) f/m, exp(Theta) f by Rodrigues on the vector.
-        a, b = _exp_coeffs(qx * qx + qy * qy + qz * qz)
+        th2 = qx * qx + qy * qy + qz * qz
+        if th2 < _SERIES_TH2:
+            a = 1.0 - th2 * (1.0 / 6.0 - th2 / 120.0)
+            b = 0.5 - th2 * (1.0 / 24.0 - th2 / 720.0)
+        else:
+            a, b = _exp_coeffs(th2)
         cx, cy, cz = qy * fz - qz * fy, qz * fx - qx * fz, qx * fy - qy * fx
         sx = fx + a * cx + b * (qy * cz - qz * cy)
         sy = fy + a * cy + b * (qz * cx - qx * cz)
@@ -250,7 +255,12 @@ class RigidBody:
         d4z = ez * o4x * o4y + uz
         qx, qy, qz = h * o3x, h * o3y, h * o3z
         # A4 = a0 + R exp(Theta) f/m, exp(Theta) f by Rodrigues on the vector.
-        a, b = _exp_coeffs(qx * qx + qy * qy + qz * qz)
+        th2 = qx * qx + qy * qy + qz * qz
+        if th2 < _SERIES_TH2:
+            a = 1.0 - th2 * (1.0 / 6.0 - th2 / 120.0)
+            b = 0.5 - th2 * (1.0 / 24.0 - th2 / 720.0)
+        else:
+            a, b = _exp_coeffs(th2)
         cx, cy, cz = qy * fz - qz * fy, qz * fx - qx * fz, qx * fy - qy * fx
         sx = fx + a * cx + b * (qy * cz - qz * cy)
         sy = fy + a * cy + b * (qz * cx - qx * cz)
@@ -275,7 +285,12 @@ class RigidBody:
         dVz = h6 * (A1z + 2.0 * (A2z + A3z) + A4z)
 
         # R exp(Theta), exp by Rodrigues: E = I + a Q + b Q^2 with Q^2 = q q^T - |q|^2 I.
-        a, b = _exp_coeffs(qx * qx + qy * qy + qz * qz)
+        th2 = qx * qx + qy * qy + qz * qz
+        if th2 < _SERIES_TH2:
+            a = 1.0 - th2 * (1.0 / 6.0 - th2 / 120.0)
+            b = 0.5 - th2 * (1.0 / 24.0 - th2 / 720.0)
+        else:
+            a, b = _exp_coeffs(th2)
         bxy, bxz, byz = b * qx * qy, b * qx * qz, b * qy * qz
         e00 = 1.0 - b * (qy * qy + qz * qz)
         e11 = 1.0 - b * (qx * qx + qz * qz)

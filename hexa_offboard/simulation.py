@@ -14,12 +14,16 @@ time, so the change of momentum equals the impulse whatever dt is.
 
 from __future__ import annotations
 
+import gc
 import time as _time
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from hexa_offboard.dynamics import RigidBody, RigidBodyState
+
+
+_CHUNK = 1024  # reference samples computed per vectorised call
 
 
 @dataclass(frozen=True)
@@ -78,32 +82,43 @@ def simulate(
         kicks[k] = kicks.get(k, np.zeros(6)) + w
     kicks = {k: tuple(w.tolist()) for k, w in kicks.items()}
 
-    evaluate, sample, step = controller.evaluate_flat, trajectory.sample_flat, body.step_flat
+    evaluate, step = controller.evaluate_flat, body.step_flat
     states, outputs, applied_log = [], [], []
+    keep_state, keep_output = states.append, outputs.append
     extras: dict[str, list] = {}
     x = initial_state.flat()
     every = max(1, n // 100)
+    chunk = _CHUNK
+    refs: list = []
+    gc_was_enabled = gc.isenabled()
+    gc.disable()  # the loop makes ~1e5 tuples and no cycles: collections would only cost time
     wall0 = _time.perf_counter()
-    for k in range(n + 1):
-        t = k * dt
-        out = evaluate(x, sample(t))
-        states.append(x)
-        outputs.append(out)
-        w = out[0]
-        if wrench_map is not None:
-            w, more = wrench_map(t, np.array(w))
-            w = tuple(np.asarray(w, dtype=float).tolist())
-            applied_log.append(w)
-            for key, value in more.items():
-                extras.setdefault(key, []).append(value)
-        if k == n:
-            break
-        if k in kicks:
-            w = tuple(a + b for a, b in zip(w, kicks[k]))
-        x = step(x, w, dt)
-        if progress is not None and k % every == 0:
-            progress(k / n)
-    wall = _time.perf_counter() - wall0
+    try:
+        for k in range(n + 1):
+            j = k % chunk
+            if j == 0:  # the reference is open loop: sample it vectorised, a chunk at a time
+                refs = trajectory.sample_many(np.arange(k, min(k + chunk, n + 1)) * dt).tolist()
+            out = evaluate(x, refs[j])
+            keep_state(x)
+            keep_output(out)
+            w = out[0]
+            if wrench_map is not None:
+                w, more = wrench_map(k * dt, np.array(w))
+                w = tuple(np.asarray(w, dtype=float).tolist())
+                applied_log.append(w)
+                for key, value in more.items():
+                    extras.setdefault(key, []).append(value)
+            if k == n:
+                break
+            if k in kicks:
+                w = tuple(a + b for a, b in zip(w, kicks[k]))
+            x = step(x, w, dt)
+            if progress is not None and k % every == 0:
+                progress(k / n)
+    finally:
+        wall = _time.perf_counter() - wall0
+        if gc_was_enabled:
+            gc.enable()
     if progress is not None:
         progress(1.0)
     wrenches = np.array([o[0] for o in outputs])

@@ -24,6 +24,10 @@ class Trajectory:
     def sample_flat(self, t: float) -> tuple:
         raise NotImplementedError  # each generator defines it
 
+    def sample_many(self, ts) -> np.ndarray:
+        """(len(ts), 24) flat references; generators override it with a vectorised version."""
+        return np.array([self.sample_flat(float(t)) for t in ts]).reshape(len(ts), 24)
+
     def sample(self, t: float) -> Reference:
         a = np.array(self.sample_flat(t))
         pose = np.eye(4)
@@ -64,6 +68,17 @@ class _AxisMotion:
                 ddth * nx, ddth * ny, ddth * nz, ax, ay, az)  # fmt: skip
 
 
+    def many(self, th, dth, ddth, x, dx, ddx) -> np.ndarray:
+        """`flat` for arrays: th, dth, ddth (N,), x, dx, ddx (N, 3) -> (N, 24)."""
+        R = (np.array(self.R0) + np.sin(th)[:, None] * np.array(self.P) + (1.0 - np.cos(th))[:, None] * np.array(self.Q))
+        R3 = R.reshape(-1, 3, 3)
+        n = np.array(self.n)
+        w, alpha = dth[:, None] * n, ddth[:, None] * n
+        v = np.einsum("kji,kj->ki", R3, dx)  # R^T dx
+        a = np.einsum("kji,kj->ki", R3, ddx) - np.cross(w, v)
+        return np.hstack([R, x, w, v, alpha, a])
+
+
 class PaperTrajectory(Trajectory):
     """Section V: xi_D = [r cos wt, r sin wt, r sin wt + z_off], d(omega_D)/dt = sin(t) a, a = [1, 2, 1].
 
@@ -91,6 +106,16 @@ class PaperTrajectory(Trajectory):
         st, ct = math.sin(t), math.cos(t)
         return self._motion.flat(k * (t - st), k * (1.0 - ct), k * st, x, dx, ddx)
 
+    def sample_many(self, ts) -> np.ndarray:
+        t = np.asarray(ts, dtype=float)
+        r, w, k = self.r, self.w, self.speed
+        c, s = np.cos(w * t), np.sin(w * t)
+        x = np.column_stack([r * c, r * s, r * s + self.z_off]) + np.array(self.center)
+        dx = np.column_stack([-r * w * s, r * w * c, r * w * c])
+        ddx = np.column_stack([-r * w * w * c, -r * w * w * s, -r * w * w * s])
+        st, ct = np.sin(t), np.cos(t)
+        return self._motion.many(k * (t - st), k * (1.0 - ct), k * st, x, dx, ddx)
+
 
 class Hover(Trajectory):
     """Hold a pose (4x4) with zero twist."""
@@ -103,6 +128,9 @@ class Hover(Trajectory):
 
     def sample_flat(self, t: float) -> tuple:
         return self._flat
+
+    def sample_many(self, ts) -> np.ndarray:
+        return np.tile(np.array(self._flat), (len(ts), 1))
 
 
 def min_jerk(tau: float) -> tuple[float, float, float]:
@@ -148,6 +176,17 @@ class PoseTransition(Trajectory):
             s * th, ds * th, dds * th, (px + s * ex, py + s * ey, pz + s * ez),
             (ds * ex, ds * ey, ds * ez), (dds * ex, dds * ey, dds * ez),
         )  # fmt: skip
+
+    def sample_many(self, ts) -> np.ndarray:
+        T = self.duration
+        tau = np.clip((np.asarray(ts, dtype=float) - self.t0) / T, 0.0, 1.0)
+        s = tau**3 * (10.0 - 15.0 * tau + 6.0 * tau**2)
+        ds = 30.0 * tau**2 * (1.0 - tau) ** 2 / T
+        dds = 60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau) / (T * T)
+        d = np.array(self.dp)
+        th = self.angle
+        x = np.array(self.p0) + s[:, None] * d
+        return self._motion.many(s * th, ds * th, dds * th, x, ds[:, None] * d, dds[:, None] * d)
 
 
 class InFrame(Trajectory):

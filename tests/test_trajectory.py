@@ -89,3 +89,13 @@ def test_transition_between_equal_attitudes_only_translates():
 def test_bad_transition_is_refused(args):
     with pytest.raises(ValueError):
         PoseTransition(START, END, 0.0, **args)
+
+
+@pytest.mark.parametrize("name", GENERATORS)
+def test_vectorised_sampling_equals_the_scalar_path(name):
+    gen = GENERATORS[name]
+    ts = np.linspace(-0.5, 8.0, 173)
+    many = gen.sample_many(ts)
+    one = np.array([gen.sample_flat(float(t)) for t in ts])
+    assert many.shape == (173, 24)
+    assert np.allclose(many, one, rtol=0, atol=1e-13)
