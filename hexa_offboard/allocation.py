@@ -57,6 +57,7 @@ class Capability(NamedTuple):
     torque_radius: float  # N m: every torque of this norm is reachable (eq. 12, force left free)
     hover_force_radius: float  # N: every force of this norm is reachable with zero torque
     failed: tuple  # indices of failed rotors
+    lost_wrench: tuple = ()  # unit 6-vectors l [tau; f] with l . (M x) = 0 for every x: not producible
 
 
 class Allocator:
@@ -804,7 +805,8 @@ def wrench_capability(Ma, lo, hi, failed=()) -> Capability:
     n = Ma.shape[1]
     rank = _rank(Ma) if n else 0
     if n == 0:
-        return Capability(0, 6, 0.0, 0.0, 0.0, tuple(failed))
+        return Capability(0, 6, 0.0, 0.0, 0.0, tuple(failed), tuple(tuple(r) for r in np.eye(6).tolist()))
+    left = np.linalg.svd(Ma)[0][:, rank:].T  # orthonormal basis of the left null space
     return Capability(
         rank,
         6 - rank,
@@ -812,4 +814,5 @@ def wrench_capability(Ma, lo, hi, failed=()) -> Capability:
         zonotope_inradius(Ma[:3], lo, hi),
         zero_torque_force_inradius(Ma, lo, hi),
         tuple(failed),
+        tuple(tuple(r) for r in left.tolist()),
     )
