@@ -108,13 +108,9 @@ class Reference:
 
     def flat(self) -> tuple:
         """(R_D row-major 9, xi_D 3, T_D 6, dT_D 6) as Python floats."""
-        P = self.pose
-        return (
-            *P[:3, :3].ravel().tolist(),
-            *P[:3, 3].tolist(),
-            *np.asarray(self.twist, dtype=float).tolist(),
-            *np.asarray(self.twist_dot, dtype=float).tolist(),
-        )
+        a = np.asarray(self.pose, dtype=float).ravel().tolist()  # one conversion, then reorder
+        return (a[0], a[1], a[2], a[4], a[5], a[6], a[8], a[9], a[10], a[3], a[7], a[11],
+                *np.asarray(self.twist, dtype=float).tolist(), *np.asarray(self.twist_dot, dtype=float).tolist())  # fmt: skip
 
 
 class GeometricController:
@@ -128,6 +124,7 @@ class GeometricController:
             raise ValueError(f"gravity must be a finite 3-vector, got {gravity!r}")
         self.gravity = g
         self._g = tuple(g.tolist())
+        self._g_is_vertical = g[0] == 0.0 and g[1] == 0.0
         # Diagonal matrices (the usual case) take a shorter path through the kernel.
         self._K = tuple(gains.kp1.ravel().tolist())
         self._Kdiag = _is_diagonal(gains.kp1)
@@ -237,13 +234,14 @@ class GeometricController:
         # Force: m (omega x v - R_B^T g_world + c_v) - kp2 d - Kd v_e. With omega = w_e + o and
         # v = v_e + n, omega x v - v_e x o - w_e x n = (omega + o) x v_e + o x n.
         Gx, Gy, Gz = self._g
+        if self._g_is_vertical:  # the usual world frames (z up or NED): R_B^T g = g_z (row 3 of R_B)
+            bgx, bgy, bgz = r20 * Gz, r21 * Gz, r22 * Gz
+        else:
+            bgx, bgy, bgz = r00 * Gx + r10 * Gy + r20 * Gz, r01 * Gx + r11 * Gy + r21 * Gz, r02 * Gx + r12 * Gy + r22 * Gz
         sx, sy, sz = wx + ox, wy + oy, wz + oz
-        f_x = m * (e00 * Lx + e10 * Ly + e20 * Lz + gy * dz - gz * dy + sy * tvz - sz * tvy + oy * nz - oz * ny
-                   - (r00 * Gx + r10 * Gy + r20 * Gz)) - kp2 * dx - dvx  # fmt: skip
-        f_y = m * (e01 * Lx + e11 * Ly + e21 * Lz + gz * dx - gx * dz + sz * tvx - sx * tvz + oz * nx - ox * nz
-                   - (r01 * Gx + r11 * Gy + r21 * Gz)) - kp2 * dy - dvy  # fmt: skip
-        f_z = m * (e02 * Lx + e12 * Ly + e22 * Lz + gx * dy - gy * dx + sx * tvy - sy * tvx + ox * ny - oy * nx
-                   - (r02 * Gx + r12 * Gy + r22 * Gz)) - kp2 * dz - dvz  # fmt: skip
+        f_x = m * (e00 * Lx + e10 * Ly + e20 * Lz + gy * dz - gz * dy + sy * tvz - sz * tvy + oy * nz - oz * ny - bgx) - kp2 * dx - dvx
+        f_y = m * (e01 * Lx + e11 * Ly + e21 * Lz + gz * dx - gx * dz + sz * tvx - sx * tvz + oz * nx - ox * nz - bgy) - kp2 * dy - dvy
+        f_z = m * (e02 * Lx + e12 * Ly + e22 * Lz + gx * dy - gy * dx + sx * tvy - sy * tvx + ox * ny - oy * nx - bgz) - kp2 * dz - dvz
         phi_rot = 0.5 * (self._trK - trKR)
         phi_trans = 0.5 * kp2 * (dx * dx + dy * dy + dz * dz)
         return (tau_x, tau_y, tau_z, f_x, f_y, f_z), phi_rot, phi_trans, (tex, tey, tez, tvx, tvy, tvz)

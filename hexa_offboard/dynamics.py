@@ -313,3 +313,35 @@ class RigidBody:
         nby = e01 * bx + e11 * by + e21 * bz + n01 * dVx + n11 * dVy + n21 * dVz
         nbz = e02 * bx + e12 * by + e22 * bz + n02 * dVx + n12 * dVy + n22 * dVz
         return (n00, n01, n02, n10, n11, n12, n20, n21, n22, npx, npy, npz, nwx, nwy, nwz, nbx, nby, nbz)
+
+
+def step_numpy(body: RigidBody, state: RigidBodyState, wrench, h: float) -> RigidBodyState:
+    """The same RKMK4 step written with numpy, one line per formula: the benchmark baseline and
+    the test oracle for `RigidBody.step_flat` (which is this, unrolled into scalars)."""
+    from hexa_offboard.se3 import exp_so3
+
+    J, m, g = body.inertia, body.mass, body.gravity
+    W = np.asarray(wrench, dtype=float)
+    tau, f = W[:3], W[3:]
+    R, w, v = state.R, state.omega, state.v
+
+    def domega(om):
+        return np.linalg.solve(J, np.cross(J @ om, om) + tau)
+
+    def accel(theta):  # world acceleration with the attitude R exp(theta)
+        return g + R @ exp_so3(theta) @ f / m
+
+    V = R @ v
+    u1, d1, A1 = w, domega(w), accel(np.zeros(3))
+    u2 = w + h / 2 * d1
+    d2, A2 = domega(u2), accel(h / 2 * u1)
+    u3 = w + h / 2 * d2
+    d3, A3 = domega(u3), accel(h / 2 * u2 + h * h / 8 * np.cross(u1, u2))
+    u4 = w + h * d3
+    d4, A4 = domega(u4), accel(h * u3)
+    E = exp_so3(h / 6 * (u1 + 2 * u2 + 2 * u3 + u4) + h * h / 12 * np.cross(u1, u4))
+    R1 = R @ E
+    dV = h / 6 * (A1 + 2 * A2 + 2 * A3 + A4)
+    return RigidBodyState(
+        R1, state.p + h * (V + h / 6 * (A1 + A2 + A3)), w + h / 6 * (d1 + 2 * d2 + 2 * d3 + d4), E.T @ v + R1.T @ dV
+    )

@@ -144,3 +144,18 @@ def test_bad_parameters_are_refused(kwargs):
     args = dict(mass=1.0, inertia=J_DIAG, gravity=[0.0, 0.0, 9.81]) | kwargs
     with pytest.raises(ValueError):
         RigidBody(**args)
+
+
+@pytest.mark.parametrize("J", [J_DIAG, J_FULL], ids=["principal", "general"])
+def test_fast_path_equals_numpy_transcription(J):
+    from hexa_offboard.dynamics import step_numpy
+
+    rng = np.random.default_rng(2)
+    body = RigidBody(0.6, J, rng.normal(size=3) * 5)
+    for h in (1e-3, 0.05):  # the series and the trigonometric branch of the exponential
+        for _ in range(20):
+            s = RigidBodyState(exp_so3(rng.normal(size=3)), rng.normal(size=3), rng.normal(size=3) * 3, rng.normal(size=3))
+            W = rng.normal(size=6)
+            a = np.array(body.step(s, W, h).flat())
+            b = np.array(step_numpy(body, s, W, h).flat())
+            assert np.allclose(a, b, rtol=0, atol=1e-13), np.abs(a - b).max()
