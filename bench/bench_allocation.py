@@ -15,7 +15,7 @@ split into those the box can meet exactly (feasible) and those it cannot (satura
                    so its baseline solves an easier problem).
 - general solver:  the numpy active set every case falls back to (level 1 unreachable, > 6 rotors).
 - octorotor:       8-rotor omnidirectional test airframe, feasible (min-norm) and saturated.
-- motor map:       thrust_to_command, ours (scalar) vs a vectorised numpy transcription.
+- motor map:       thrust_to_command / command_to_thrust, ours (scalar) vs vectorised numpy.
 """
 
 from __future__ import annotations
@@ -136,8 +136,15 @@ def run(quick: bool = False) -> dict:
         time_calls(mm.thrust_to_command_list, [(t,) for t in thrusts], repeats=reps),
         time_calls(numpy_map, [(t,) for t in thrusts], repeats=reps),
     )
+    def numpy_inverse(u):
+        u = np.where(np.isnan(u), 0.0, np.clip(u, -1.0, 1.0))
+        u = np.where(np.abs(u) < mm.dead_band, 0.0, u)
+        sq = u * np.abs(u)
+        return np.where(sq >= 0.0, tmax * sq, tneg * sq)
+
+    cmds = [(np.array(mm.thrust_to_command_list(t)),) for t in thrusts[:n]]
     out["motor_command_to_thrust"] = summary_us(
-        time_calls(mm.command_to_thrust, [(np.array(mm.thrust_to_command_list(t)),) for t in thrusts[:n]], repeats=reps)
+        time_calls(mm.command_to_thrust_list, cmds, repeats=reps), time_calls(numpy_inverse, cmds, repeats=reps)
     )
     return out
 

@@ -131,6 +131,8 @@ class MotorMap:
     # -- command -> thrust (the simulator's motor model)
     def command_to_thrust(self, commands) -> np.ndarray:
         """Thrusts (N) for wire commands; NaN (motor stop) -> 0; commands are clamped to [-1, 1]."""
+        if self.model == "signed_square":
+            return np.array(self.command_to_thrust_list(commands))
         u = np.asarray(commands, dtype=float) * self.signs
         u = np.where(np.isnan(u), 0.0, np.clip(u, -1.0, 1.0))
         u = np.where(np.abs(u) < self.dead_band, 0.0, u)
@@ -139,6 +141,22 @@ class MotorMap:
             return np.clip(thrust, self.thrust_min, self.thrust_max)
         sq = u * np.abs(u)
         return np.where(sq >= 0.0, self.thrust_max * sq, -self.thrust_min * sq)
+
+    def command_to_thrust_list(self, commands) -> list:
+        """command_to_thrust for the signed-square model as Python floats (scalar: ~5x faster here)."""
+        out = []
+        db = self.dead_band
+        for i, c in enumerate(commands):
+            u = float(c) * self._sg[i]
+            if not -db < u < db:  # also catches NaN, which fails every comparison
+                if u >= db:
+                    out.append(self._tmax[i] * (u * u if u < 1.0 else 1.0))
+                    continue
+                if u <= -db:
+                    out.append(-self._tneg[i] * (u * u if u > -1.0 else 1.0))
+                    continue
+            out.append(0.0)
+        return out
 
 
 def _read_table(sec: Section, thrust_min, thrust_max) -> np.ndarray:

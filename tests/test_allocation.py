@@ -8,6 +8,7 @@ import pytest
 from scipy.optimize import linprog, lsq_linear, minimize
 from scipy.spatial import ConvexHull
 
+from hexa_offboard import design
 from hexa_offboard.airframe import Airframe, Rotor, load_airframe
 from hexa_offboard.allocation import Allocator
 from hexa_offboard.errors import ConfigError
@@ -345,6 +346,9 @@ def test_zero_torque_forces_below_fmin_allocated_exactly():
     alloc = Allocator.from_airframe(af)
     # What we found: for the paper's hexagon the zero-torque force set has the same inradius as F_min.
     assert alloc.capability.hover_force_radius == pytest.approx(fmin_hull, rel=1e-9)
+    # and the design tool agrees on both numbers
+    assert design.force_and_torque_radii(af.effectiveness, af.thrust_min, af.thrust_max)[0] == pytest.approx(fmin_hull, rel=1e-9)
+    assert design.zero_torque_force_radius(af.effectiveness, af.thrust_min, af.thrust_max)[0] == pytest.approx(fmin_hull, rel=1e-9)
     # Fibonacci sphere of directions
     k = np.arange(2000) + 0.5
     phi = np.arccos(1 - 2 * k / k.size)
@@ -370,6 +374,7 @@ def test_zero_torque_radius_below_fmin_in_general():
     fmin = _fmin_eq11(U, lam_max)
     r0 = alloc.capability.hover_force_radius
     assert r0 < 0.9 * fmin
+    assert design.zero_torque_force_radius(af.effectiveness, af.thrust_min, af.thrust_max)[0] == pytest.approx(r0, rel=1e-9)
     assert alloc.capability.force_radius == pytest.approx(fmin, rel=1e-9)
     rng = np.random.default_rng(9)
     dirs = rng.normal(size=(300, 3))
