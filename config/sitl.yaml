@@ -43,3 +43,52 @@ simulator:
     tx: {loss: 0.0, latency: 0.0, jitter: 0.0}   # from the simulator
     noise: {gyro: 0.0, accel: 0.0, attitude: 0.0, position: 0.0, velocity: 0.0}
   events: []                    # e.g. - {type: impulse, at: 10, force: [0, 3, 0], duration: 0.1}
+
+# ---- the offboard service (hexa-offboard run / demo; every key in docs/service.md) ----
+link:
+  connection: udpin:127.0.0.1:14540   # the simulator's companion link sends here (loopback only)
+  system_id: 1                  # ours: the companion computer is part of vehicle 1 ...
+  component_id: 191             # ... as MAV_COMP_ID_ONBOARD_COMPUTER
+  fc_system_id: 1               # the flight controller (null: the first autopilot heard)
+  fc_component_id: 1
+  fc_timeout_s: 10.0            # first heartbeat and telemetry must arrive within this
+  heartbeat_timeout_s: 3.0      # heartbeats missing this long while flying: FC lost
+
+telemetry:
+  source: attitude_position     # ATTITUDE_QUATERNION + LOCAL_POSITION_NED, or: odometry
+  rate_hz: 250                  # asked for with MAV_CMD_SET_MESSAGE_INTERVAL
+  max_state_age_s: 0.05         # never command from an older state
+
+control:
+  rate_hz: 250
+  gains:                        # for tilted_hex_1p5kg: about 10 rad/s attitude, 3 rad/s position
+    kp1: [2.0, 2.0, 2.0]        # N m (rotational stiffness; diagonal of Kp1)
+    kp2: 13.5                   # N/m
+    kd: [0.4, 0.4, 0.55, 9.0, 9.0, 9.0]   # diagonal of Kd on [omega_e; v_e]
+  actuator:
+    message: set_actuator_control_target  # or do_set_actuator (PX4 v1.13+ "Offboard Actuator Set")
+    group: 0
+
+handshake:
+  auto_offboard: true           # the simulator only; keep both false on a real vehicle
+  auto_arm: true
+
+mission:
+  takeoff: {height_m: 1.5, duration_s: 3.0}
+  trajectory:
+    type: paper                 # the paper's Section V reference, converted to NED
+    duration_s: 16.0            # including the speed ramps at both ends
+    ramp_s: 2.0
+    radius_m: 1.0               # r_d (chosen: the paper leaves it open)
+    omega_rad_s: 0.5            # w_d (chosen)
+    attitude_scale: 1.0         # d(omega_D)/dt = scale * sin(t) [1, 2, 1], the paper's at 1
+  land: {speed_m_s: 0.5}
+
+failsafe:
+  telemetry_timeout_s: 0.5
+  on_telemetry_loss: stop       # stop streaming (the FC's offboard-loss failsafe lands) | descend
+  on_fc_lost: stop
+  on_signal: land               # SIGINT/SIGTERM: land first | stop
+
+logging:
+  dir: logs

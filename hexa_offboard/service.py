@@ -16,6 +16,7 @@ soon as the heartbeat says armed and OFFBOARD. Exits, each ending the run:
                       (link.heartbeat_timeout_s) while flying
     HANDSHAKE_FAILED  OFFBOARD or arming not confirmed within handshake.timeout_s
     INTERRUPTED       SIGINT/SIGTERM with failsafe.on_signal `stop` (or a second signal)
+    FAULT             an internal error in the shell: stop streaming
 
 FAILSAFE is the controlled descent of the `descend` actions. Every transition is recorded with
 its reason in `transitions` and in the log lines `drain_log()` returns.
@@ -42,9 +43,12 @@ class Mode(IntEnum):  # the values are the `mode` column of the flight log
     FC_LOST = 10
     HANDSHAKE_FAILED = 11
     INTERRUPTED = 12
+    FAULT = 13
 
 
-TERMINAL = frozenset({Mode.DONE, Mode.PILOT_TAKEOVER, Mode.STALE_TELEMETRY, Mode.FC_LOST, Mode.HANDSHAKE_FAILED, Mode.INTERRUPTED})
+TERMINAL = frozenset(
+    {Mode.DONE, Mode.PILOT_TAKEOVER, Mode.STALE_TELEMETRY, Mode.FC_LOST, Mode.HANDSHAKE_FAILED, Mode.INTERRUPTED, Mode.FAULT}
+)
 FLYING = frozenset({Mode.ACTIVE, Mode.LANDING, Mode.FAILSAFE})
 HANDSHAKE = frozenset({Mode.READY, Mode.OFFBOARD, Mode.ARMING})
 
@@ -149,7 +153,7 @@ class ServiceMachine:
             self._failsafe_happened = True
         if new in TERMINAL:
             if exit_code is None:
-                exit_code = 1 if new in (Mode.STALE_TELEMETRY, Mode.FC_LOST, Mode.HANDSHAKE_FAILED) else 0
+                exit_code = 1 if new in (Mode.STALE_TELEMETRY, Mode.FC_LOST, Mode.HANDSHAKE_FAILED, Mode.FAULT) else 0
                 if new == Mode.DONE and self._failsafe_happened:
                     exit_code = 1
             self.exit_code = exit_code
@@ -198,6 +202,10 @@ class ServiceMachine:
         else:
             self._go(now, Mode.INTERRUPTED, f"{name}: stopped streaming")
 
+    def fault(self, now: float, reason: str) -> None:
+        """The shell hit an internal error: stop streaming and end the run."""
+        self._go(now, Mode.FAULT, reason)
+
     # -- the tick -------------------------------------------------------------------------
     def tick(self, now: float, state_age: float | None, flight_complete: bool = False, landing_complete: bool = False) -> Decision:
         """`state_age`: age of the latest usable state (None: none yet). `flight_complete`: the
@@ -223,7 +231,7 @@ class ServiceMachine:
             elif now - max(since, self._fc_seen_at) > cfg.fc_timeout_s:
                 self._go(now, Mode.STALE_TELEMETRY, f"no usable telemetry within {cfg.fc_timeout_s:g} s of the flight controller's heartbeat")
         elif mode in HANDSHAKE:
-            self._handshake(now, d, stale_for)
+            self._handshake(now, d, stale_for, fresh)
         elif mode == Mode.ACTIVE:
             if stale_for > cfg.telemetry_timeout_s:
                 self._lost_telemetry(now, stale_for)
@@ -273,12 +281,12 @@ class ServiceMachine:
         else:
             self._go(now, Mode.STALE_TELEMETRY, f"no usable state for {stale_for:.2f} s: stopped streaming (the flight controller's failsafe takes over)")
 
-    def _handshake(self, now, d, stale_for):
+    def _handshake(self, now, d, stale_for, fresh):
         cfg = self.cfg
         if stale_for > cfg.telemetry_timeout_s:
             self._go(now, Mode.WAIT_FC, f"no usable state for {stale_for:.2f} s before take-off: waiting again")
             return
-        if self._armed and self._offboard:
+        if self._armed and self._offboard and fresh:  # the mission is planned from this state
             self._go(now, Mode.ACTIVE, "armed and in OFFBOARD: flying the mission")
             return
         mode = self.mode

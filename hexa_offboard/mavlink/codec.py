@@ -67,6 +67,7 @@ class VehicleState:
     fc_time: float  # s, the flight controller's clock (time since its boot)
     rx_time: float  # s, local monotonic receive time of the oldest part of this state
     reset_counter: int = 0
+    q: tuple = ()  # the wire quaternion (w, x, y, z), normalised, for logging
 
     def age(self, now: float) -> float:
         return now - self.rx_time
@@ -122,6 +123,7 @@ class _Sample:
     rx: float
     a: np.ndarray  # attitude: R; position: p
     b: np.ndarray  # attitude: omega; position: NED velocity
+    q: tuple = ()  # attitude: the unit quaternion
 
 
 class TelemetryDecoder:
@@ -210,7 +212,7 @@ class TelemetryDecoder:
         verdict = self._check_time("attitude", t)
         if verdict not in (None, "reboot"):
             return self._reject(verdict)
-        self._att = _Sample(t, rx_time, quat_to_rot(q), np.array(w, dtype=float))
+        self._att = _Sample(t, rx_time, quat_to_rot(q), np.array(w, dtype=float), _unit(q))
         return self._combine(verdict)
 
     def _position(self, m, rx_time):
@@ -238,7 +240,7 @@ class TelemetryDecoder:
         dt = att.t - pos.t
         # Bring the position to the attitude's time when it is the older part (at most max_skew).
         p = pos.a + pos.b * dt if dt > 0.0 else pos.a
-        state = VehicleState(R, p, att.b, R.T @ pos.b, max(att.t, pos.t), min(att.rx, pos.rx))
+        state = VehicleState(R, p, att.b, R.T @ pos.b, max(att.t, pos.t), min(att.rx, pos.rx), 0, att.q)
         return self._accept(state)
 
     def _odometry(self, m, rx_time):
@@ -266,7 +268,9 @@ class TelemetryDecoder:
             return self._reject(verdict)
         R = quat_to_rot(q)
         v = np.array(vel, dtype=float)
-        state = VehicleState(R, np.array(p, dtype=float), np.array(w, dtype=float), v if body_velocity else R.T @ v, m.time_usec * 1e-6, rx_time, m.reset_counter)
+        state = VehicleState(
+            R, np.array(p, dtype=float), np.array(w, dtype=float), v if body_velocity else R.T @ v, m.time_usec * 1e-6, rx_time, m.reset_counter, _unit(q)
+        )
         reset = self._reset_counter is not None and m.reset_counter != self._reset_counter
         self._reset_counter = m.reset_counter
         event = self._accept(state)
@@ -299,6 +303,11 @@ _HANDLERS = {
     "STATUSTEXT": TelemetryDecoder._statustext,
 }
 _TELEMETRY = {"ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "ODOMETRY"}
+
+
+def _unit(q) -> tuple:
+    n = math.sqrt(sum(x * x for x in q))
+    return tuple(float(x) / n for x in q)
 
 
 def _finite(values) -> bool:

@@ -1,0 +1,132 @@
+"""The flight log: one CSV row per control tick, readable by pandas and numpy.
+
+    # hexa-offboard flight log v1 ...            (comment lines: what, when, mode codes)
+    # units: s,-,m,...                            (one unit per column, in column order)
+    t_s,mode,p_n_m,...                            (the header)
+    0.004000,0,...
+
+    pandas.read_csv(path, comment="#")
+    numpy.genfromtxt(path, delimiter=",", names=True, comments="#")   or read_flight_log(path)
+
+Columns with no value on a tick (no state yet, nothing commanded) are `nan`.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from hexa_offboard.service import Mode
+
+FORMAT_VERSION = 1
+
+
+def columns(n_rotors: int) -> list[tuple[str, str]]:
+    """(name, unit) of every column, in order."""
+    cols = [("t_s", "s"), ("mode", "-"), ("phase", "-"), ("fc_time_s", "s")]
+    cols += [(f"p_{a}_m", "m") for a in "ned"]
+    cols += [(f"q_{a}", "-") for a in "wxyz"]
+    cols += [(f"omega_{a}_rad_s", "rad/s") for a in "xyz"]
+    cols += [(f"v_{a}_m_s", "m/s") for a in "xyz"]
+    cols += [(f"ref_p_{a}_m", "m") for a in "ned"]
+    cols += [(f"ref_q_{a}", "-") for a in "wxyz"]
+    cols += [("pos_err_m", "m"), ("att_err_deg", "deg"), ("phi_rot", "J"), ("phi_trans", "J")]
+    cols += [(f"tau_{a}_Nm", "N m") for a in "xyz"] + [(f"f_{a}_N", "N") for a in "xyz"]
+    cols += [("unallocated_norm", "N|N m"), ("saturated", "-")]
+    cols += [(f"thrust_{i + 1}_N", "N") for i in range(n_rotors)]
+    cols += [(f"cmd_{i + 1}", "-") for i in range(n_rotors)]
+    cols += [("sent", "-"), ("lateness_us", "us"), ("state_age_us", "us"), ("compute_us", "us")]
+    return cols
+
+
+def mode_legend() -> str:
+    return ", ".join(f"{m.value}={m.name}" for m in Mode)
+
+
+# the mission phase of a tick (mission.Mission.phase), 0 before the mission starts
+PHASES = ("none", "takeoff", "hover", "trajectory", "waypoint", "hold", "stopping", "leveling", "descending", "on_ground")
+PHASE_CODES = {name: i for i, name in enumerate(PHASES)}
+# from the end of the take-off to the start of the descent (which ends in ground contact)
+TRACKING_PHASES = tuple(PHASE_CODES[p] for p in ("hover", "trajectory", "waypoint", "hold", "stopping", "leveling"))
+
+
+def phase_code(name: str) -> int:
+    return PHASE_CODES.get(name.split(" ")[0], 0)
+
+
+def phase_legend() -> str:
+    return ", ".join(f"{i}={name}" for i, name in enumerate(PHASES))
+
+
+def flight_metrics(log: dict) -> dict:
+    """Tracking errors after the take-off (TRACKING_PHASES: from the end of the take-off to the
+    start of the descent), and the fraction of commanded ticks with a rotor at a thrust limit,
+    from a read_flight_log dict."""
+    phase = log["phase"]
+    track = np.isin(phase, TRACKING_PHASES) & (log["sent"] > 0) & np.isfinite(log["pos_err_m"])
+    pos, att = log["pos_err_m"][track], log["att_err_deg"][track]
+    flying = (log["sent"] > 0) & np.isfinite(log["pos_err_m"])
+    sat = log["saturated"][flying]
+    out = {
+        "tracked_ticks": int(track.sum()),
+        "position_rms_m": float(np.sqrt(np.mean(pos**2))) if pos.size else math.nan,
+        "attitude_rms_deg": float(np.sqrt(np.mean(att**2))) if att.size else math.nan,
+        "max_position_error_m": float(pos.max()) if pos.size else math.nan,
+        "max_attitude_error_deg": float(att.max()) if att.size else math.nan,
+        "saturated_fraction": float(np.mean(sat > 0)) if sat.size else 0.0,
+    }
+    return out
+
+
+class FlightLog:
+    def __init__(self, path: str, n_rotors: int, header: list[str] = (), buffer_bytes: int = 1 << 16):
+        self.path = path
+        self.n_rotors = n_rotors
+        cols = columns(n_rotors)
+        self.names = [c[0] for c in cols]
+        self._fh = open(path, "w", encoding="utf-8", buffering=buffer_bytes)
+        self._fh.write(f"# hexa-offboard flight log v{FORMAT_VERSION}\n")
+        for line in header:
+            self._fh.write(f"# {line}\n")
+        self._fh.write(f"# mode codes: {mode_legend()}\n")
+        self._fh.write(f"# phase codes: {phase_legend()}\n")
+        self._fh.write("# units: " + ",".join(c[1] for c in cols) + "\n")
+        self._fh.write(",".join(self.names) + "\n")
+        fmts = ["%.6f", "%d", "%d", "%.6f"] + ["%.7g"] * (len(cols) - 4)
+        self._fmt = ",".join(fmts) + "\n"
+        self._nan_row = [math.nan] * len(cols)
+        self.rows = 0
+
+    def write(self, values) -> None:
+        """`values` in column order (see `columns`)."""
+        self._fh.write(self._fmt % tuple(values))
+        self.rows += 1
+
+    def flush(self) -> None:
+        if self._fh is not None:
+            self._fh.flush()
+
+    def close(self) -> None:
+        if self._fh is not None:
+            self._fh.close()
+            self._fh = None
+
+
+def read_flight_log(path: str) -> dict:
+    """Column name -> numpy array (float) for a flight log; ValueError if it is not one."""
+    header, skip = None, 0
+    with open(path, encoding="utf-8") as fh:
+        for line in fh:
+            skip += 1
+            if not line.startswith("#"):
+                header = line.strip().split(",")
+                break
+    if not header or header[0] != "t_s":
+        raise ValueError("not a hexa-offboard flight log (no 't_s,...' header line)")
+    data = np.loadtxt(path, delimiter=",", skiprows=skip, ndmin=2, dtype=float)
+    if data.size == 0:
+        data = np.empty((0, len(header)))
+    if data.shape[1] != len(header):
+        raise ValueError(f"rows have {data.shape[1]} values, the header names {len(header)}")
+    return {name: data[:, i] for i, name in enumerate(header)}

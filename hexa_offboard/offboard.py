@@ -1,0 +1,550 @@
+"""The offboard service's asyncio shell: link, fixed-rate loop, logs. All decisions are made by
+the pure parts (ServiceMachine, TelemetryDecoder, Mission, controller, allocator, motor map);
+this module moves bytes and time between them.
+
+The loop runs on absolute deadlines t_k = t_0 + k / rate. asyncio's selector rounds its timeout up
+to whole milliseconds, so the loop sleeps in asyncio until about COARSE_MARGIN_S before the
+deadline (receiving telemetry meanwhile), then with time.sleep until SPIN_MARGIN_S before it, and
+spins only that last stretch: lateness stays in the tens of microseconds without burning a core.
+A deadline missed by more than a period is skipped, not caught up in a burst (counted in
+`missed`). Each tick: the latest state and its age (never a command from a stale one), the
+reference, the controller's wrench, the allocation, the motor map, one actuator message; the
+heartbeat (1 Hz) goes out from the same loop, so a stalled loop also stops the heartbeat.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import math
+import os
+import signal
+import time
+from dataclasses import asdict
+
+import numpy as np
+
+from hexa_offboard.allocation import Allocator
+from hexa_offboard.config import Deployment, gravity_vector, machine_config
+from hexa_offboard.control import GeometricController
+from hexa_offboard.flightlog import FlightLog, columns, phase_code
+from hexa_offboard.mavlink.codec import Encoder, TelemetryDecoder, ack_name
+from hexa_offboard.mavlink.connection import open_link
+from hexa_offboard.mavlink.receiver import Receiver, new_mavlink
+from hexa_offboard.mavlink.tlog import TlogWriter
+from hexa_offboard.mission import Mission
+from hexa_offboard.motors import MotorMap
+from hexa_offboard.se3 import rot_to_quat
+from hexa_offboard.service import FLYING, Mode, ServiceMachine
+from hexa_offboard.stats import Histogram
+
+COARSE_MARGIN_S = 0.0012
+SPIN_MARGIN_S = 0.00008
+MAV_STATE_STANDBY = 3
+MAV_STATE_ACTIVE = 4
+MAV_STATE_CRITICAL = 5
+_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+def _set_timer_slack(ns: int = 1000) -> None:
+    """Linux adds up to 50 us of 'timer slack' to every sleep; ask for less (harmless elsewhere)."""
+    try:
+        import ctypes
+
+        ctypes.CDLL(None, use_errno=True).prctl(29, ns, 0, 0, 0)  # PR_SET_TIMERSLACK
+    except (OSError, AttributeError):
+        pass
+
+
+class RealClock:
+    """time.monotonic, and a wait that lands within tens of microseconds of a deadline."""
+
+    now = staticmethod(time.monotonic)
+
+    async def wait_until(self, deadline: float) -> None:
+        remaining = deadline - time.monotonic()
+        if remaining > COARSE_MARGIN_S:
+            await asyncio.sleep(remaining - COARSE_MARGIN_S)
+        remaining = deadline - time.monotonic()
+        if remaining > SPIN_MARGIN_S:
+            time.sleep(remaining - SPIN_MARGIN_S)
+        while time.monotonic() < deadline:
+            pass
+
+
+class LockstepClock:
+    """Simulated time for `sim --lockstep`, where every datagram the service sends advances the
+    simulator by exactly one step (`sim --lockstep-step`, which must equal 1 / control.rate_hz).
+
+    now() = step x datagrams sent: the simulator's time since our first datagram. The simulator
+    stamps the telemetry it sends while handling our n-th datagram with T0 + (n - 1) step, so
+    after sending, wait_until() waits until telemetry with the stamp of our latest datagram has
+    arrived (and every datagram already in the socket has been read): each tick then sees the
+    state that the previous command led to, on any machine at any load. T0 is estimated as the
+    largest stamp - (n_at_receipt - 1) step seen (exact once a reply arrives with nothing in
+    flight). A step with no telemetry due answers nothing: the wait gives up after
+    REPLY_TIMEOUT_S of wall time. `pulse`: the service sends a heartbeat on a tick that sent
+    nothing else, because a silent service would stop the simulator's clock (and if the
+    simulator is gone, the pulses keep this clock running, so timeouts still happen).
+    """
+
+    REPLY_TIMEOUT_S = 0.01
+    pulse = True
+
+    def __init__(self, step: float):
+        self.step = step
+        self._n = 0  # datagrams sent
+        self._t0 = -math.inf  # simulator time at our first datagram (lower bound)
+        self._stamp = -math.inf  # latest telemetry stamp
+        self._event = None
+        self._sock = None
+
+    def now(self) -> float:
+        return self._n * self.step
+
+    def attach(self, link) -> None:
+        transport = getattr(link, "transport", None)
+        self._sock = transport.get_extra_info("socket") if transport is not None else None
+
+    def on_send(self) -> None:
+        self._n += 1
+
+    def on_receive(self) -> None:
+        pass
+
+    def observe(self, fc_time: float) -> None:
+        self._stamp = max(self._stamp, fc_time)
+        self._t0 = max(self._t0, fc_time - (self._n - 1) * self.step)
+        if self._event is not None and self._caught_up():
+            self._event.set()
+
+    def _caught_up(self) -> bool:
+        return self._stamp >= self._t0 + (self._n - 1.5) * self.step
+
+    async def wait_until(self, deadline: float) -> None:
+        import select
+
+        if self._event is None:
+            self._event = asyncio.Event()
+        if not self._caught_up():
+            self._event.clear()
+            try:
+                await asyncio.wait_for(self._event.wait(), self.REPLY_TIMEOUT_S)
+            except asyncio.TimeoutError:
+                pass
+        # the answer is a burst of datagrams: read all that have arrived before ticking
+        for _ in range(100):
+            if self._sock is None or not select.select([self._sock], [], [], 0)[0]:
+                break
+            await asyncio.sleep(0)
+
+
+class OffboardService:
+    """`await OffboardService(deployment).run()` -> exit code. `out` receives status lines."""
+
+    def __init__(self, dep: Deployment, log_dir: str | None = None, out=None, clock=None, install_signals: bool = True):
+        self.dep = dep
+        self.out = out if out is not None else (lambda line: print(line, flush=True))
+        self.clock = clock or RealClock()
+        self.install_signals = install_signals
+        self._observe = getattr(self.clock, "observe", None)
+        self._pulse = getattr(self.clock, "pulse", False)
+        self._on_send = getattr(self.clock, "on_send", None)
+        self._on_receive = getattr(self.clock, "on_receive", None)
+        af = dep.airframe
+        self.n = af.n_rotors
+        self.gravity = gravity_vector(dep)
+        self.controller = GeometricController(dep.control.gains, af.mass, af.inertia, self.gravity)
+        self.allocator = Allocator.from_airframe(af)
+        self.motors = MotorMap.from_airframe(af)
+        self._weight_body = (-af.mass * self.gravity).tolist()  # -W_g force in NED, rotated per tick
+        self.mission = Mission(dep.mission)
+        link = dep.link
+        self.mav = new_mavlink(link.system_id, link.component_id)
+        self.decoder = TelemetryDecoder(dep.telemetry.source, link.fc_system_id, link.fc_component_id, dep.telemetry.max_skew_s)
+        a = dep.control.actuator
+        self.encoder = Encoder(self.mav, a.target_system or link.fc_system_id or 0, a.target_component or link.fc_component_id, a.message, a.group, a.set_index)
+        self.log_dir = log_dir if log_dir is not None else dep.logging.dir
+        self.run_dir = None
+        self.tlog = None
+        self.flight_log = None
+        self.events = None
+        self.receiver = None
+        self.link = None
+        self.machine = None
+        # measurements
+        self.ticks = 0
+        self.commands_sent = 0
+        self.skipped_stale = 0
+        self.missed = 0
+        self.lateness = Histogram()
+        self.state_age = Histogram()
+        self.compute = Histogram()
+        self.saturated_ticks = 0
+        self.tracked_ticks = 0
+        self._last = {}  # latest numbers for the status line
+        ncol = len(columns(self.n))
+        self._row = [math.nan] * ncol
+        self._nan_row = [math.nan] * ncol
+        self._cmd0 = 36 + self.n  # first cmd_ column (see flightlog.columns)
+
+    # ------------------------------------------------------------------ set-up, tear-down
+    def _open_logs(self) -> None:
+        lc = self.dep.logging
+        stamp = time.strftime("%Y%m%d-%H%M%S")
+        base = os.path.join(self.log_dir, f"flight-{stamp}")
+        path, k = base, 1
+        while os.path.exists(path):
+            k += 1
+            path = f"{base}-{k}"
+        try:
+            os.makedirs(path)
+        except OSError as exc:
+            from hexa_offboard.errors import HexaError
+
+            raise HexaError(f"cannot create the log directory {path}: {exc.strerror}") from None
+        self.run_dir = path
+        self.events = open(os.path.join(path, "events.log"), "w", encoding="utf-8", buffering=1)
+        header = [
+            f"deployment {os.path.abspath(self.dep.source)}; airframe {self.dep.airframe.name}; link {self.dep.link.endpoint.text}",
+            f"control {self.dep.control.rate_hz:g} Hz; telemetry {self.dep.telemetry.source}; started {time.strftime('%Y-%m-%d %H:%M:%S')}",
+            "world NED, body FRD; t_s is the service's clock since start",
+        ]
+        if lc.flight_log:
+            self.flight_log = FlightLog(os.path.join(path, "flight.csv"), self.n, header)
+        if lc.tlog:
+            self.tlog = TlogWriter(os.path.join(path, "flight.tlog"))
+
+    def _event(self, now: float, level: str, text: str) -> None:
+        line = f"{now - self.t0:9.3f} {level:7s} {text}"
+        if self.events is not None:
+            self.events.write(line + "\n")
+        if level != "debug":
+            self.out(f"hexa-offboard run: {text}")
+
+    def _drain_machine_log(self) -> None:
+        for t, level, text in self.machine.drain_log():
+            self._event(t, level, text)
+
+    # ------------------------------------------------------------------ receive side
+    def _on_data(self, data: bytes, addr, rx_time: float) -> None:
+        self.receiver.feed(data, addr, self.clock.now(), self.link_datagram)
+        if self._on_receive is not None:
+            self._on_receive()
+
+    def _on_message(self, msg, addr, rx_time: float) -> None:
+        ev = self.decoder.handle(msg, rx_time)
+        if ev is None:
+            return
+        kind = ev.kind
+        if kind in ("state", "estimator_reset", "fc_reboot") and ev.data is not None and self._observe is not None:
+            self._observe(ev.data.fc_time)
+        if kind == "state":
+            return
+        self.link.set_peer(addr)  # only the flight controller's messages get here
+        if kind == "heartbeat":
+            hb = ev.data
+            if self.encoder.target_system == 0:
+                self.encoder.target_system = self.decoder.fc_system_id
+            self.machine.heartbeat(rx_time, hb.armed, hb.offboard, hb.mode_name())
+        elif kind == "ack":
+            command, result = ev.data
+            self.machine.ack(rx_time, command, result, ack_name(result))
+        elif kind == "statustext":
+            severity, text = ev.data
+            self._event(rx_time, "info" if severity > 4 else "warning", f"flight controller says: {text}")
+        elif kind == "fc_reboot":
+            self._event(rx_time, "warning", "flight controller clock went back: it rebooted; held telemetry dropped")
+        elif kind == "estimator_reset":
+            self._event(rx_time, "warning", f"estimator reset (ODOMETRY reset_counter {ev.data.reset_counter})")
+
+    def _handler_error(self, msg, exc) -> None:
+        self._event(self.clock.now(), "error", f"internal error handling {msg.get_type()}: {exc!r}")
+
+    # ------------------------------------------------------------------ send side
+    def _send(self, buf: bytes) -> bool:
+        ok = self.link.send(buf)
+        if ok:
+            if self.tlog is not None:
+                self.tlog.write(None, buf)
+            if self._on_send is not None:
+                self._on_send()
+        return ok
+
+    def _request(self, now: float, req: tuple) -> None:
+        kind = req[0]
+        enc = self.encoder
+        if kind == "interval":
+            self._send(enc.set_message_interval(req[1], req[2]))
+            self._event(now, "debug", f"requested message {req[1]} at {req[2]:g} Hz")
+        elif kind == "offboard":
+            self._send(enc.set_mode_offboard())
+        elif kind == "arm":
+            self._send(enc.arm(True))
+        elif kind == "disarm":
+            self._send(enc.arm(False))
+
+    # ------------------------------------------------------------------ the loop
+    async def run(self) -> int:
+        _set_timer_slack()
+        clock = self.clock
+        self.t0 = clock.now()
+        self._open_logs()
+        self.machine = ServiceMachine(machine_config(self.dep), self.t0)
+        self.receiver = Receiver(self.mav, self._on_message, self.tlog, self._handler_error)
+        ep = self.dep.link.endpoint
+        self.link_datagram = ep.datagram
+        loop = asyncio.get_running_loop()
+        try:
+            self.link = await open_link(ep, self._on_data)
+        except Exception:
+            self._close_logs()
+            raise
+        if hasattr(clock, "attach"):
+            clock.attach(self.link)
+        self._event(self.t0, "info", f"link open: {ep.describe()}; control at {self.dep.control.rate_hz:g} Hz; logs in {self.run_dir}")
+        if self.install_signals:
+            for sig in _SIGNALS:
+                loop.add_signal_handler(sig, self._on_signal, sig.name)
+        try:
+            await self._loop()
+        finally:
+            if self.install_signals:
+                for sig in _SIGNALS:
+                    loop.remove_signal_handler(sig)
+            self._drain_machine_log()
+            self.link.close()
+            self._finish()
+        return self.machine.exit_code
+
+    def _on_signal(self, name: str) -> None:
+        self.machine.signal(self.clock.now(), name)
+
+    async def _loop(self) -> None:
+        clock = self.clock
+        period = 1.0 / self.dep.control.rate_hz
+        status_every = self.dep.logging.status_interval_s
+        flush_every = self.dep.logging.flush_interval_s
+        deadline = clock.now() + period
+        next_hb = next_status = next_flush = clock.now()
+        machine = self.machine
+        while True:
+            await clock.wait_until(deadline)
+            now = clock.now()
+            late = now - deadline
+            self.lateness.add(late)
+            self.ticks += 1
+            self._tx_at_tick = self.link.counters.tx_packets
+            try:
+                self._tick(now, late)
+            except Exception as exc:  # a bug must not leave motors running on a stale command
+                import traceback
+
+                if self.events is not None:
+                    self.events.write(traceback.format_exc())
+                machine.fault(now, f"internal error: {exc!r}; stopped streaming")
+            if now >= next_hb:
+                status = MAV_STATE_ACTIVE if machine.mode in FLYING else MAV_STATE_STANDBY
+                self._send(self.encoder.heartbeat(status))
+                next_hb += 1.0
+                if next_hb < now:
+                    next_hb = now + 1.0
+            elif self._pulse and self.link.counters.tx_packets == self._tx_at_tick:
+                self._send(self.encoder.heartbeat(MAV_STATE_ACTIVE if machine.mode in FLYING else MAV_STATE_STANDBY))
+            self._drain_machine_log()
+            if now >= next_status:
+                self.out(self.status_line(now))
+                next_status = now + status_every
+            if now >= next_flush:
+                self._flush()
+                next_flush = now + flush_every
+            if machine.done:
+                break
+            deadline += period
+            after = clock.now()
+            if after > deadline + period:  # descheduled: skip the missed deadlines
+                skipped = int((after - deadline) / period)
+                self.missed += skipped
+                deadline += skipped * period
+
+    def _tick(self, now: float, late: float) -> None:
+        m = self.machine
+        mission = self.mission
+        state = self.decoder.latest
+        age = None if state is None else now - state.rx_time
+        flight_complete = mission.flight is not None and mission.flight_complete(now)
+        landing_complete = mission.landing is not None and state is not None and age <= self.dep.telemetry.max_state_age_s and mission.landing_complete(now, state.p)
+        d = m.tick(now, age, flight_complete, landing_complete)
+        for req in d.requests:
+            self._request(now, req)
+        if d.begin_mission:
+            mission.start(now, _pose(state))
+            self._event(now, "info", f"mission planned from {np.round(state.p, 3).tolist()} m (NED)")
+        if d.begin_landing:
+            mission.begin_landing(now)
+        row = self._row
+        row[:] = self._nan_row
+        row[0], row[1] = now - self.t0, int(m.mode)
+        row[2] = phase_code(mission.phase(now)) if mission.flight is not None and m.mode in FLYING else 0
+        row[-3] = late * 1e6
+        if state is not None:
+            row[3] = state.fc_time
+            row[4:7] = state.p.tolist()
+            row[7:11] = state.q or rot_to_quat(state.R).tolist()
+            row[11:14] = state.omega.tolist()
+            row[14:17] = state.v.tolist()
+            row[-2] = age * 1e6
+        sent = 0
+        if d.command == "idle":
+            row[self._cmd0 : self._cmd0 + self.n] = [0.0] * self.n
+            sent = self._send(self.encoder.actuators(_usec(now), [0.0] * self.n))
+        elif d.command == "track":
+            t_c = time.perf_counter()
+            sent = self._track(now, state, row)
+            spent = time.perf_counter() - t_c
+            self.compute.add(spent)
+            row[-1] = spent * 1e6
+            self.state_age.add(age)
+        elif m.mode in FLYING:
+            self.skipped_stale += 1
+        if sent:
+            self.commands_sent += 1
+        row[-4] = 1.0 if sent else 0.0
+        if self.flight_log is not None:
+            self.flight_log.write(row)
+
+    def _track(self, now, state, row) -> bool:
+        R = state.R
+        x = (*R.ravel().tolist(), *state.p.tolist(), *state.omega.tolist(), *state.v.tolist())
+        r = self.mission.reference_flat(now)
+        w, phi_rot, phi_trans, _ = self.controller.evaluate_flat(x, r)
+        wb = self._weight_body
+        prio = R.T @ wb
+        res = self.allocator.allocate(w, priority_force=prio)
+        cmds = self.motors.thrust_to_command_list(res.thrusts)
+        ok = self._send(self.encoder.actuators(_usec(now), cmds))
+        # logging only from here on
+        pos_err = math.dist(r[9:12], x[9:12])
+        # rotation angle of R_D^T R from its trace (tr = sum of the elementwise product)
+        c = 0.5 * (sum(a * b for a, b in zip(r[:9], x[:9])) - 1.0)
+        att_err = math.degrees(math.acos(max(-1.0, min(1.0, c))))
+        nsat = int(np.count_nonzero(res.saturated))
+        self.tracked_ticks += 1
+        if nsat:
+            self.saturated_ticks += 1
+        row[17:20] = r[9:12]
+        row[20:24] = rot_to_quat(np.array(r[:9]).reshape(3, 3)).tolist()
+        row[24:28] = (pos_err, att_err, phi_rot, phi_trans)
+        row[28:34] = list(w)
+        row[34] = float(np.linalg.norm(res.unallocated))
+        row[35] = nsat
+        row[36 : 36 + self.n] = res.thrusts.tolist()
+        row[self._cmd0 : self._cmd0 + self.n] = cmds
+        self._last.update(pos_err=pos_err, att_err=att_err)
+        return ok
+
+    # ------------------------------------------------------------------ reporting
+    def status_line(self, now: float) -> str:
+        m = self.machine
+        phase = ""
+        if m.mode in FLYING and self.mission.flight is not None:
+            phase = "/" + self.mission.phase(now)
+        rate = self.ticks / max(now - self.t0, 1e-9)
+        parts = [f"t {now - self.t0:6.1f} s", f"{m.mode.name}{phase}"]
+        if "pos_err" in self._last and m.mode in FLYING:
+            parts.append(f"err {self._last['pos_err'] * 100:5.1f} cm {self._last['att_err']:5.1f} deg")
+        parts.append(f"{rate:5.0f} Hz late p50 {self.lateness.percentile(50) * 1e6:5.0f} us")
+        age = self.state_age.percentile(50)
+        if age == age:
+            parts.append(f"age p50 {age * 1e3:5.2f} ms")
+        if self.tracked_ticks:
+            parts.append(f"sat {100.0 * self.saturated_ticks / self.tracked_ticks:4.1f} %")
+        rc = self.receiver.counters
+        parts.append(f"rx {rc.frames} rej {rc.rejected() + sum(self.decoder.rejected.values()) - self.decoder.rejected['foreign']}")
+        return "hexa-offboard run: " + " | ".join(parts)
+
+    def summary(self) -> dict:
+        now = self.clock.now()
+        m = self.machine
+        elapsed = max(now - self.t0, 1e-9)
+        rejected = dict(self.decoder.rejected)
+        return {
+            "exit_code": m.exit_code,
+            "final_mode": m.mode.name,
+            "reason": m.reason,
+            "transitions": [
+                {"t_s": round(tr.time - self.t0, 6), "from": tr.old.name, "to": tr.new.name, "reason": tr.reason} for tr in m.transitions
+            ],
+            "duration_s": elapsed,
+            "ticks": self.ticks,
+            "control_rate_hz": self.ticks / elapsed,
+            "missed_deadlines": self.missed,
+            "commands_sent": self.commands_sent,
+            "skipped_stale": self.skipped_stale,
+            "tick_lateness_p50_us": self.lateness.percentile(50) * 1e6,
+            "tick_lateness_p99_us": self.lateness.percentile(99) * 1e6,
+            "tick_lateness_max_us": self.lateness.max * 1e6 if self.lateness.n else math.nan,
+            "state_age_p50_us": self.state_age.percentile(50) * 1e6,
+            "state_age_p99_us": self.state_age.percentile(99) * 1e6,
+            "compute_p50_us": self.compute.percentile(50) * 1e6,
+            "saturated_fraction": self.saturated_ticks / self.tracked_ticks if self.tracked_ticks else 0.0,
+            "rx": self.receiver.counters.as_dict(),
+            "telemetry_rejected": rejected,
+            "telemetry_accepted": self.decoder.accepted,
+            "fc_reboots": self.decoder.reboots,
+            "estimator_resets": self.decoder.estimator_resets,
+            "link": asdict(self.link.counters) if self.link is not None else {},
+            "motor_nonfinite": self.motors.nonfinite_count,
+            "run_dir": self.run_dir,
+        }
+
+    def _flush(self) -> None:
+        for f in (self.flight_log, self.tlog):
+            if f is not None:
+                f.flush()
+
+    def _close_logs(self) -> None:
+        for f in (self.flight_log, self.tlog, self.events):
+            if f is not None:
+                f.close()
+
+    def _finish(self) -> None:
+        s = self.summary()
+        self.summary_data = s
+        if self.run_dir is not None:
+            with open(os.path.join(self.run_dir, "summary.json"), "w", encoding="utf-8") as fh:
+                json.dump(_jsonable(s), fh, indent=2)
+        m = self.machine
+        self._event(self.clock.now(), "info", f"finished in {m.mode.name} (exit code {m.exit_code}): {m.reason}")
+        self._close_logs()
+
+
+def _pose(state) -> np.ndarray:
+    H = np.eye(4)
+    H[:3, :3] = state.R
+    H[:3, 3] = state.p
+    return H
+
+
+def _usec(t: float) -> int:
+    return int(t * 1e6) & 0xFFFFFFFFFFFFFFFF
+
+
+def _jsonable(obj):
+    if isinstance(obj, float):
+        return None if not math.isfinite(obj) else obj
+    if isinstance(obj, dict):
+        return {k: _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    return obj
+
+
+def run_service(dep: Deployment, log_dir: str | None = None, use_uvloop: bool = False) -> int:
+    """Run until the service finishes; returns its exit code."""
+    service = OffboardService(dep, log_dir)
+    if use_uvloop:
+        import uvloop
+
+        return uvloop.run(service.run())
+    return asyncio.run(service.run())
