@@ -33,6 +33,8 @@ _SERIES_TH2 = 1e-4
 
 def _exp_coeffs(th2: float) -> tuple[float, float]:
     """(sin th / th, (1 - cos th) / th^2) for th^2 = |Theta|^2 >= _SERIES_TH2."""
+    if not th2 < math.inf:  # inf or NaN: the state has blown up (math.sin would say "domain error")
+        raise FloatingPointError(f"non-finite attitude increment |omega dt|^2 = {th2}")
     th = math.sqrt(th2)
     return math.sin(th) / th, (1.0 - math.cos(th)) / th2
 

@@ -21,9 +21,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from hexa_offboard.dynamics import RigidBody, RigidBodyState
+from hexa_offboard.errors import HexaError
 
 
 _CHUNK = 1024  # reference samples computed per vectorised call
+
+
+class SimulationDiverged(HexaError):
+    """The closed loop blew up (non-finite state): gains, time step or disturbance too large."""
 
 
 @dataclass(frozen=True)
@@ -115,12 +120,18 @@ def simulate(
             x = step(x, w, dt)
             if progress is not None and k % every == 0:
                 progress(k / n)
+    except (FloatingPointError, OverflowError) as exc:
+        raise SimulationDiverged(f"the simulation diverged at t = {k * dt:.4g} s ({exc}); check the gains and dt") from None
     finally:
         wall = _time.perf_counter() - wall0
         if gc_was_enabled:
             gc.enable()
     if progress is not None:
         progress(1.0)
+    state = np.array(states)
+    if not np.all(np.isfinite(state)):
+        k = int(np.argmax(~np.all(np.isfinite(state), axis=1)))
+        raise SimulationDiverged(f"the simulation diverged at t = {k * dt:.4g} s (non-finite state); check the gains and dt")
     wrenches = np.array([o[0] for o in outputs])
     errors = [(o[1], o[2], *o[3]) for o in outputs]
     e = np.array(errors)
@@ -131,7 +142,7 @@ def simulate(
         twist_error=e[:, 2:8],
         wrench=wrenches,
         applied=np.array(applied_log) if applied_log else wrenches,
-        state=np.array(states),
+        state=state,
         impulses=tuple(impulses),
         extras={key: np.array(v) for key, v in extras.items()},
         wall_time_s=wall,

@@ -158,3 +158,15 @@ def test_underactuated_airframe_is_refused(capsys, tmp_path):
 def test_bad_command_line_values(capsys, argv, key):
     code, _, err = run_cli(capsys, *argv)
     assert code == 2 and key in err
+
+
+def test_divergence_is_one_clear_error(capsys):
+    code, _, err = run_cli(capsys, "--dt", "0.5", "--duration", "10")
+    assert code == 1 and "diverged at t =" in err and "Traceback" not in err
+
+
+def test_blown_up_state_raises_floating_point_error():
+    body = RigidBody(0.6, np.diag([0.5, 0.5, 2.0]), [0.0, 0.0, -9.81])
+    s = RigidBodyState(np.eye(3), np.zeros(3), np.array([np.inf, 0.0, 0.0]), np.zeros(3))
+    with pytest.raises(FloatingPointError):
+        body.step(s, np.zeros(6), 0.01)

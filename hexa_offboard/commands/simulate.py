@@ -10,7 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hexa_offboard.errors import ConfigError, HexaError
+from hexa_offboard.errors import ConfigError
 
 HELP = "run the paper's Section V simulation offline (error function, error twist, wrench; plots)"
 DESCRIPTION = """\
@@ -353,15 +353,10 @@ def run(args) -> int:
 
     path = args.config or os.path.normpath(DEFAULT_CONFIG)
     setup = load_setup(path, duration=args.duration, dt=args.dt)
-    try:
-        res = simulate(
-            setup.body, setup.controller, setup.trajectory, setup.initial_state, setup.dt, setup.duration,
-            impulses=setup.impulses, wrench_map=setup.wrench_map, progress=Progress(),
-        )  # fmt: skip
-    except (FloatingPointError, OverflowError) as exc:
-        raise HexaError(f"the simulation diverged ({exc}); check the gains and the time step") from None
-    if not np.all(np.isfinite(res.state)):
-        raise HexaError("the simulation diverged (non-finite state); check the gains and the time step")
+    res = simulate(
+        setup.body, setup.controller, setup.trajectory, setup.initial_state, setup.dt, setup.duration,
+        impulses=setup.impulses, wrench_map=setup.wrench_map, progress=Progress(),
+    )  # fmt: skip
     summary = summarize(res, setup.recovery_fraction, setup.duration)
     written = []
     if args.out:
@@ -372,8 +367,9 @@ def run(args) -> int:
         print(json.dumps(summary, indent=2))
     else:
         print(f"config: {setup.source}")
-        print(f"simulated {setup.duration:g} s at dt = {setup.dt:g} s in {res.wall_time_s:.2f} s "
-              f"({summary['realtime_factor']:.0f}x real time)" if summary["realtime_factor"] else "")  # fmt: skip
+        rtf = summary["realtime_factor"]
+        print(f"simulated {setup.duration:g} s at dt = {setup.dt:g} s in {res.wall_time_s:.2f} s"
+              + (f" ({rtf:.0f}x real time)" if rtf else ""))  # fmt: skip
         for key in ("phi_initial", "phi_before_disturbance", "phi_peak_after_disturbance", "phi_final"):
             v = summary[key]
             print(f"  {key:28s} {'-' if v is None else f'{v:.3e} J'}")
