@@ -126,10 +126,12 @@ class GeometricController:
         self._g = tuple(g.tolist())
         self._g_is_vertical = g[0] == 0.0 and g[1] == 0.0
         # Diagonal matrices (the usual case) take a shorter path through the kernel.
-        self._K = tuple(gains.kp1.ravel().tolist())
+        self._H = tuple((0.5 * gains.kp1).ravel().tolist())
+        self._Hd = tuple((0.5 * np.diag(gains.kp1)).tolist())
         self._Kdiag = _is_diagonal(gains.kp1)
-        self._trK = float(np.trace(gains.kp1))
+        self._half_trK = 0.5 * float(np.trace(gains.kp1))
         self._J = tuple(self.inertia.ravel().tolist())
+        self._Jd = tuple(np.diag(self.inertia).tolist())
         self._Jdiag = _is_diagonal(self.inertia)
         self._Kd = tuple(gains.kd.ravel().tolist())
         self._Kd_diag = tuple(np.diag(gains.kd).tolist())
@@ -195,27 +197,30 @@ class GeometricController:
         cwy = gy - (tez * ox - tex * oz)
         cwz = gz - (tex * oy - tey * ox)
         # Torque: omega x J omega + J c_w (feedforward), - as(Kp1 R_e)^v, - Kd T_e.
-        J00, J01, J02, J10, J11, J12, J20, J21, J22 = self._J
         if self._Jdiag:
+            J00, J11, J22 = self._Jd
             hx, hy, hz = J00 * wx, J11 * wy, J22 * wz
             jx, jy, jz = J00 * cwx, J11 * cwy, J22 * cwz
         else:
+            J00, J01, J02, J10, J11, J12, J20, J21, J22 = self._J
             hx = J00 * wx + J01 * wy + J02 * wz
             hy = J10 * wx + J11 * wy + J12 * wz
             hz = J20 * wx + J21 * wy + J22 * wz
             jx = J00 * cwx + J01 * cwy + J02 * cwz
             jy = J10 * cwx + J11 * cwy + J12 * cwz
             jz = J20 * cwx + J21 * cwy + J22 * cwz
-        k00, k01, k02, k10, k11, k12, k20, k21, k22 = self._K
+        # as(Kp1 R_e)^v and 1/2 tr(Kp1 R_e), with H = Kp1 / 2 (the 1/2 of as() and of phi folded in).
         if self._Kdiag:
-            px_ = 0.5 * (k22 * e21 - k11 * e12)
-            py_ = 0.5 * (k00 * e02 - k22 * e20)
-            pz_ = 0.5 * (k11 * e10 - k00 * e01)
+            k00, k11, k22 = self._Hd
+            px_ = k22 * e21 - k11 * e12
+            py_ = k00 * e02 - k22 * e20
+            pz_ = k11 * e10 - k00 * e01
             trKR = k00 * e00 + k11 * e11 + k22 * e22
         else:
-            px_ = 0.5 * ((k20 * e01 + k21 * e11 + k22 * e21) - (k10 * e02 + k11 * e12 + k12 * e22))
-            py_ = 0.5 * ((k00 * e02 + k01 * e12 + k02 * e22) - (k20 * e00 + k21 * e10 + k22 * e20))
-            pz_ = 0.5 * ((k10 * e00 + k11 * e10 + k12 * e20) - (k00 * e01 + k01 * e11 + k02 * e21))
+            k00, k01, k02, k10, k11, k12, k20, k21, k22 = self._H
+            px_ = (k20 * e01 + k21 * e11 + k22 * e21) - (k10 * e02 + k11 * e12 + k12 * e22)
+            py_ = (k00 * e02 + k01 * e12 + k02 * e22) - (k20 * e00 + k21 * e10 + k22 * e20)
+            pz_ = (k10 * e00 + k11 * e10 + k12 * e20) - (k00 * e01 + k01 * e11 + k02 * e21)
             trKR = k00 * e00 + k01 * e10 + k02 * e20 + k10 * e01 + k11 * e11 + k12 * e21 + k20 * e02 + k21 * e12 + k22 * e22
         if self._Kd_is_diag:
             D0, D1, D2, D3, D4, D5 = self._Kd_diag
@@ -231,17 +236,17 @@ class GeometricController:
         tau_x = wy * hz - wz * hy + jx - px_ - dwx
         tau_y = wz * hx - wx * hz + jy - py_ - dwy
         tau_z = wx * hy - wy * hx + jz - pz_ - dwz
-        # Force: m (omega x v - R_B^T g_world + c_v) - kp2 d - Kd v_e. With omega = w_e + o and
-        # v = v_e + n, omega x v - v_e x o - w_e x n = (omega + o) x v_e + o x n.
-        Gx, Gy, Gz = self._g
+        # Force: m (omega x v - R_B^T g_world + c_v) - kp2 d - Kd v_e, where with v = v_e + n
+        # omega x v - v_e x o - w_e x n = omega x v_e + o x v.
         if self._g_is_vertical:  # the usual world frames (z up or NED): R_B^T g = g_z (row 3 of R_B)
+            Gz = self._g[2]
             bgx, bgy, bgz = r20 * Gz, r21 * Gz, r22 * Gz
         else:
+            Gx, Gy, Gz = self._g
             bgx, bgy, bgz = r00 * Gx + r10 * Gy + r20 * Gz, r01 * Gx + r11 * Gy + r21 * Gz, r02 * Gx + r12 * Gy + r22 * Gz
-        sx, sy, sz = wx + ox, wy + oy, wz + oz
-        f_x = m * (e00 * Lx + e10 * Ly + e20 * Lz + gy * dz - gz * dy + sy * tvz - sz * tvy + oy * nz - oz * ny - bgx) - kp2 * dx - dvx
-        f_y = m * (e01 * Lx + e11 * Ly + e21 * Lz + gz * dx - gx * dz + sz * tvx - sx * tvz + oz * nx - ox * nz - bgy) - kp2 * dy - dvy
-        f_z = m * (e02 * Lx + e12 * Ly + e22 * Lz + gx * dy - gy * dx + sx * tvy - sy * tvx + ox * ny - oy * nx - bgz) - kp2 * dz - dvz
-        phi_rot = 0.5 * (self._trK - trKR)
+        f_x = m * (e00 * Lx + e10 * Ly + e20 * Lz + gy * dz - gz * dy + wy * tvz - wz * tvy + oy * bz - oz * by - bgx) - kp2 * dx - dvx
+        f_y = m * (e01 * Lx + e11 * Ly + e21 * Lz + gz * dx - gx * dz + wz * tvx - wx * tvz + oz * bx - ox * bz - bgy) - kp2 * dy - dvy
+        f_z = m * (e02 * Lx + e12 * Ly + e22 * Lz + gx * dy - gy * dx + wx * tvy - wy * tvx + ox * by - oy * bx - bgz) - kp2 * dz - dvz
+        phi_rot = self._half_trK - trKR
         phi_trans = 0.5 * kp2 * (dx * dx + dy * dy + dz * dz)
         return (tau_x, tau_y, tau_z, f_x, f_y, f_z), phi_rot, phi_trans, (tex, tey, tez, tvx, tvy, tvz)

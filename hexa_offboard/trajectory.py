@@ -17,7 +17,7 @@ import math
 import numpy as np
 
 from hexa_offboard.control import Reference
-from hexa_offboard.se3 import hat, log_so3
+from hexa_offboard.se3 import hat
 
 
 class Trajectory:
@@ -144,6 +144,27 @@ def min_jerk(tau: float) -> tuple[float, float, float]:
     return t2 * tau * (10.0 - 15.0 * tau + 6.0 * t2), 30.0 * t2 * (1.0 - tau) ** 2, 60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau)
 
 
+def axis_angle(R) -> tuple[np.ndarray, float]:
+    """Unit axis and angle in [0, pi] with exp(angle axis~) = R, to rounding for every angle.
+
+    The angle comes from atan2(|sin|, cos), which keeps full precision near 0 and near pi (acos of
+    the trace does not); near pi the axis comes from the symmetric part, R + R^T = 2 cos I +
+    2 (1 - cos) n n^T, since the skew part sin(angle) n vanishes there.
+    """
+    R = np.asarray(R, dtype=float)
+    sn = 0.5 * np.array([R[2, 1] - R[1, 2], R[0, 2] - R[2, 0], R[1, 0] - R[0, 1]])  # sin(angle) n
+    s, c = float(np.linalg.norm(sn)), 0.5 * (float(np.trace(R)) - 1.0)
+    angle = math.atan2(s, c)
+    if s == 0.0 and c > 0.0:
+        return np.array([0.0, 0.0, 1.0]), 0.0
+    if c > 0.0:
+        return sn / s, angle
+    B = 0.5 * (R + R.T) - c * np.eye(3)  # (1 - cos) n n^T
+    k = int(np.argmax(np.diag(B)))
+    n = B[:, k] / np.linalg.norm(B[:, k])
+    return (-n if n @ sn < 0.0 else n), angle
+
+
 class PoseTransition(Trajectory):
     """From start_pose to end_pose between t0 and t0 + duration, holding them before and after.
 
@@ -158,9 +179,7 @@ class PoseTransition(Trajectory):
         if not duration > 0.0:
             raise ValueError(f"duration must be > 0, got {duration}")
         self.t0, self.duration = float(t0), float(duration)
-        psi = log_so3(A[:3, :3].T @ B[:3, :3])
-        self.angle = float(np.linalg.norm(psi))
-        axis = psi / self.angle if self.angle > 0.0 else np.array([0.0, 0.0, 1.0])
+        axis, self.angle = axis_angle(A[:3, :3].T @ B[:3, :3])
         self._motion = _AxisMotion(A[:3, :3], axis)
         self.p0 = tuple(A[:3, 3].tolist())
         self.dp = tuple((B[:3, 3] - A[:3, 3]).tolist())

@@ -99,3 +99,15 @@ def test_vectorised_sampling_equals_the_scalar_path(name):
     one = np.array([gen.sample_flat(float(t)) for t in ts])
     assert many.shape == (173, 24)
     assert np.allclose(many, one, rtol=0, atol=1e-13)
+
+
+@pytest.mark.parametrize("angle", [0.0, 1e-9, 0.3, np.pi / 2, np.pi - 1e-3, np.pi - 1e-6, np.pi - 1e-9, np.pi])
+def test_transition_reaches_its_end_pose_for_any_angle(angle):
+    """Including within 1e-4 rad of pi, where acos-based logarithms lose digits."""
+    rng = np.random.default_rng(int(angle * 1e3))
+    n = rng.normal(size=3)
+    n /= np.linalg.norm(n)
+    end = make_pose(START[:3, :3] @ exp_so3(angle * n), [1.0, 2.0, 3.0])
+    gen = PoseTransition(START, end, 0.0, 1.0)
+    assert np.allclose(gen.sample(1.0).pose, end, rtol=0, atol=1e-13)
+    assert gen.angle == pytest.approx(angle, abs=1e-12)
