@@ -130,3 +130,16 @@ def read_flight_log(path: str) -> dict:
     if data.shape[1] != len(header):
         raise ValueError(f"rows have {data.shape[1]} values, the header names {len(header)}")
     return {name: data[:, i] for i, name in enumerate(header)}
+
+
+def read_header(path: str) -> dict:
+    """The `# key: value` comment lines of a flight log as a dict of strings."""
+    out = {}
+    with open(path, encoding="utf-8") as fh:
+        for line in fh:
+            if not line.startswith("#"):
+                break
+            key, sep, value = line[1:].strip().partition(": ")
+            if sep:
+                out[key] = value
+    return out

@@ -209,6 +209,8 @@ class OffboardService:
             f"deployment {os.path.abspath(self.dep.source)}; airframe {self.dep.airframe.name}; link {self.dep.link.endpoint.text}",
             f"control {self.dep.control.rate_hz:g} Hz; telemetry {self.dep.telemetry.source}; started {time.strftime('%Y-%m-%d %H:%M:%S')}",
             "world NED, body FRD; t_s is the service's clock since start",
+            "thrust_min_N: " + ",".join(f"{x:g}" for x in self.dep.airframe.thrust_min),
+            "thrust_max_N: " + ",".join(f"{x:g}" for x in self.dep.airframe.thrust_max),
         ]
         if lc.flight_log:
             self.flight_log = FlightLog(os.path.join(path, "flight.csv"), self.n, header)
@@ -302,7 +304,11 @@ class OffboardService:
             raise
         if hasattr(clock, "attach"):
             clock.attach(self.link)
-        self._event(self.t0, "info", f"link open: {ep.describe()}; control at {self.dep.control.rate_hz:g} Hz; logs in {self.run_dir}")
+        where = ep.describe()
+        local = getattr(self.link, "local_address", None)
+        if ep.kind == "udpin" and local:
+            where = f"listening on UDP {local[0]}:{local[1]}"
+        self._event(self.t0, "info", f"link open: {where}; control at {self.dep.control.rate_hz:g} Hz; logs in {self.run_dir}")
         if self.install_signals:
             for sig in _SIGNALS:
                 loop.add_signal_handler(sig, self._on_signal, sig.name)

@@ -1,0 +1,218 @@
+"""`hexa-offboard check`: validate a deployment without connecting, and print the pre-flight figures."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+
+HELP = "validate a deployment YAML without connecting and print the pre-flight figures"
+DESCRIPTION = """\
+Read and validate a deployment (every key, every value, the airframe file), without touching the
+network, and print what an engineer checks before a flight:
+
+  the airframe's effectiveness matrix M (rows tau_x tau_y tau_z in N m per N, f_x f_y f_z) and
+  its rank; F_min and T_min (N, N m: the force and torque the rotors guarantee in every
+  direction); the force available in every direction at exactly zero torque and the
+  worst-orientation hover margin = that force / (m g) (above 1 it hovers at any attitude);
+  the gains and the loop frequencies they give; the link, ids and actuator message; the
+  handshake switches (with a warning if auto_offboard/auto_arm are on off loopback); the
+  mission, sampled end to end at zero tracking error: the largest thrust it needs per rotor and
+  the share of samples the allocator can meet exactly; the failsafes.
+
+Exit codes: 0 valid (warnings allowed), 2 invalid (the message names the file, the key and the
+reason).
+
+examples:
+  hexa-offboard check --config config/sitl.yaml
+  hexa-offboard check --config config/px4_serial_example.yaml --json
+"""
+
+MISSION_SAMPLE_HZ = 50.0
+
+
+def add_arguments(p) -> None:
+    p.add_argument("--config", default="config/sitl.yaml", help="deployment YAML (default: %(default)s)")
+    p.add_argument("--json", action="store_true", help="print the figures as JSON")
+
+
+def mission_feasibility(dep) -> dict:
+    """Fly the mission's reference on paper: at zero error the controller's wrench is the model
+    inversion; allocate it at MISSION_SAMPLE_HZ and report what the rotors would have to do."""
+    from hexa_offboard.allocation import Allocator
+    from hexa_offboard.config import gravity_vector
+    from hexa_offboard.control import GeometricController
+    from hexa_offboard.mission import Mission
+
+    af = dep.airframe
+    g = gravity_vector(dep)
+    ctrl = GeometricController(dep.control.gains, af.mass, af.inertia, g)
+    alloc = Allocator.from_airframe(af)
+    mission = Mission(dep.mission)
+    mission.start(0.0, np.eye(4))
+    t_end = mission.flight_end
+    mission.begin_landing(t_end)
+    t_end = mission.descent_end
+    weight = (-af.mass * g).tolist()
+    peak = np.zeros(af.n_rotors)
+    exact = 0
+    n = 0
+    worst_t = None
+    worst_unalloc = 0.0
+    for t in np.arange(0.0, t_end, 1.0 / MISSION_SAMPLE_HZ):
+        r = mission.reference_flat(float(t))
+        R = np.array(r[:9]).reshape(3, 3)
+        x = (*r[:12], *r[12:18])  # the vehicle exactly on the reference: T_B = T_D
+        w = ctrl.evaluate_flat(x, r)[0]
+        res = alloc.allocate(w, priority_force=R.T @ weight)
+        n += 1
+        exact += bool(res.exact)
+        peak = np.maximum(peak, np.abs(res.thrusts))
+        u = float(np.linalg.norm(res.unallocated))
+        if u > worst_unalloc:
+            worst_unalloc, worst_t = u, float(t)
+    limit = np.maximum(np.abs(af.thrust_min), np.abs(af.thrust_max))
+    return {
+        "duration_s": float(t_end),
+        "samples": n,
+        "exact_fraction": exact / n if n else 1.0,
+        "peak_thrust_N": peak.tolist(),
+        "peak_thrust_fraction": float(np.max(peak / limit)),
+        "worst_unallocated": worst_unalloc,
+        "worst_unallocated_t_s": worst_t,
+    }
+
+
+def gather(dep) -> tuple[dict, list[str]]:
+    from hexa_offboard import design
+
+    af = dep.airframe
+    rep = design.airframe_report(af, dep.control.gravity)
+    gains = dep.control.gains
+    J = np.diag(af.inertia)
+    K = gains.kp1
+    # small-angle stiffness of as(K R_e)^v about body axis i is (tr K - K_ii) / 2
+    k_rot = 0.5 * (np.trace(K) - np.diag(K))
+    warnings = []
+    link = dep.link
+    ep = link.endpoint
+    loopback = ep.kind in ("udpin", "udpout", "tcp") and (ep.host.startswith("127.") or ep.host in ("localhost", "::1"))
+    if (dep.handshake.auto_offboard or dep.handshake.auto_arm) and not loopback:
+        warnings.append("handshake.auto_offboard/auto_arm are on for a link that is not loopback: on a real vehicle keep them off and let the pilot switch")
+    if ep.kind == "udpin" and ep.host in ("0.0.0.0", "::"):
+        warnings.append(f"link {ep.text} listens on every interface; on a vehicle bind to the flight controller's interface only (docs/deploy.md)")
+    if rep.hover_margin <= 1.0:
+        warnings.append(f"hover margin {rep.hover_margin:.2f} <= 1: the airframe cannot hover at every orientation; keep the mission's attitudes moderate")
+    feas = mission_feasibility(dep)
+    if feas["exact_fraction"] < 1.0:
+        warnings.append(
+            f"the mission's reference needs more than the rotors can give on {100 * (1 - feas['exact_fraction']):.1f} % of samples "
+            f"(worst at t = {feas['worst_unallocated_t_s']:.2f} s): slow it down or scale it"
+        )
+    a = dep.control.actuator
+    info = {
+        "deployment": dep.source,
+        "airframe": {
+            "name": af.name,
+            "source": af.source,
+            "rotors": af.n_rotors,
+            "mass_kg": af.mass,
+            "effectiveness": np.round(rep.effectiveness, 6).tolist(),
+            "rank": rep.rank,
+            "F_min_N": rep.F_min,
+            "T_min_Nm": rep.T_min,
+            "zero_torque_force_N": rep.zero_torque_force_radius,
+            "weight_N": rep.weight,
+            "hover_margin": rep.hover_margin,
+            "max_up_force_N": rep.max_up_force,
+            "max_yaw_torque_Nm": rep.max_yaw_torque,
+        },
+        "gains": {
+            "kp1": np.diag(K).tolist() if np.count_nonzero(K - np.diag(np.diag(K))) == 0 else K.tolist(),
+            "kp2": gains.kp2,
+            "kd": np.diag(gains.kd).tolist() if np.count_nonzero(gains.kd - np.diag(np.diag(gains.kd))) == 0 else gains.kd.tolist(),
+            "attitude_natural_hz": (np.sqrt(k_rot / J) / (2 * math.pi)).tolist(),
+            "position_natural_hz": math.sqrt(gains.kp2 / af.mass) / (2 * math.pi),
+        },
+        "link": {
+            "connection": ep.text,
+            "meaning": ep.describe(),
+            "ours": f"{link.system_id}/{link.component_id}",
+            "flight_controller": f"{link.fc_system_id if link.fc_system_id is not None else 'first autopilot heard'}/{link.fc_component_id}",
+            "actuator_message": a.message,
+            "group": a.group,
+            "set_index": a.set_index,
+            "telemetry": f"{dep.telemetry.source} at {dep.telemetry.rate_hz:g} Hz (max state age {dep.telemetry.max_state_age_s * 1e3:g} ms)",
+        },
+        "control_rate_hz": dep.control.rate_hz,
+        "handshake": {"auto_offboard": dep.handshake.auto_offboard, "auto_arm": dep.handshake.auto_arm, "disarm_when_done": dep.handshake.disarm_when_done},
+        "mission": {"trajectory": dep.mission.trajectory.type, "takeoff_height_m": dep.mission.takeoff_height_m, **feas},
+        "failsafe": {
+            "telemetry_timeout_s": dep.failsafe.telemetry_timeout_s,
+            "on_telemetry_loss": dep.failsafe.on_telemetry_loss,
+            "on_fc_lost": dep.failsafe.on_fc_lost,
+            "heartbeat_timeout_s": link.heartbeat_timeout_s,
+            "on_signal": dep.failsafe.on_signal,
+        },
+        "logging_dir": dep.logging.dir,
+        "warnings": warnings,
+    }
+    return info, warnings
+
+
+def _matrix_text(m) -> str:
+    a = np.round(np.array(m), 4)
+    return f"diag {a.tolist()}" if a.ndim == 1 else str(a.tolist())
+
+
+def _print(info: dict) -> None:
+    af = info["airframe"]
+    print(f"deployment {info['deployment']}: valid")
+    print(f"airframe {af['name']} ({af['source']}): {af['rotors']} rotors, {af['mass_kg']:g} kg")
+    print("effectiveness matrix M (rows tau_x tau_y tau_z [N m per N], f_x f_y f_z [per N]; body FRD):")
+    for name, row in zip(("tau_x", "tau_y", "tau_z", "f_x", "f_y", "f_z"), af["effectiveness"]):
+        print(f"  {name:5s} " + " ".join(f"{v:8.4f}" for v in row))
+    actuated = "fully actuated" if af["rank"] == 6 else "NOT fully actuated"
+    print(f"  rank {af['rank']} ({actuated})")
+    print(f"F_min {af['F_min_N']:.2f} N (every force direction, torque free)   T_min {af['T_min_Nm']:.3f} N m (every torque direction, force free)")
+    print(
+        f"force at zero torque in every direction {af['zero_torque_force_N']:.2f} N; weight {af['weight_N']:.2f} N; "
+        f"worst-orientation hover margin {af['hover_margin']:.2f}" + (" (hovers at every orientation)" if af["hover_margin"] > 1 else "")
+    )
+    print(f"most upward force {af['max_up_force_N']:.2f} N; most yaw torque {af['max_yaw_torque_Nm']:.3f} N m")
+    g = info["gains"]
+    print(
+        f"gains: Kp1 {_matrix_text(g['kp1'])} N m, kp2 {g['kp2']:g} N/m, Kd {_matrix_text(g['kd'])}; "
+        f"loop frequencies ~ attitude {', '.join(f'{f:.2f}' for f in g['attitude_natural_hz'])} Hz, position {g['position_natural_hz']:.2f} Hz"
+    )
+    ln = info["link"]
+    print(f"link {ln['connection']} ({ln['meaning']}); us {ln['ours']}, flight controller {ln['flight_controller']}")
+    print(f"actuators: {ln['actuator_message']} (group {ln['group']}, set {ln['set_index']}) at {info['control_rate_hz']:g} Hz; telemetry {ln['telemetry']}")
+    h = info["handshake"]
+    print(f"handshake: auto_offboard {'on' if h['auto_offboard'] else 'off'}, auto_arm {'on' if h['auto_arm'] else 'off'}, disarm when done {'on' if h['disarm_when_done'] else 'off'}")
+    m = info["mission"]
+    print(
+        f"mission: take off {m['takeoff_height_m']:g} m, {m['trajectory']}, {m['duration_s']:.1f} s to touch-down; at zero error the rotors need "
+        f"at most {100 * m['peak_thrust_fraction']:.0f} % of their thrust, {100 * m['exact_fraction']:.1f} % of samples met exactly"
+    )
+    f = info["failsafe"]
+    print(
+        f"failsafes: telemetry older than {f['telemetry_timeout_s']:g} s -> {f['on_telemetry_loss']}; no heartbeat for {f['heartbeat_timeout_s']:g} s -> {f['on_fc_lost']}; "
+        f"SIGINT/SIGTERM -> {f['on_signal']}"
+    )
+    print(f"logs: {info['logging_dir']}")
+    for w in info["warnings"]:
+        print(f"warning: {w}")
+
+
+def run(args) -> int:
+    from hexa_offboard.config import load_deployment
+
+    dep = load_deployment(args.config)
+    info, _ = gather(dep)
+    if args.json:
+        print(json.dumps(info, indent=2))
+    else:
+        _print(info)
+    return 0
