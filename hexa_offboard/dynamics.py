@@ -206,16 +206,13 @@ class RigidBody:
         d1x = ex * wy * wz + ux
         d1y = ey * wz * wx + uy
         d1z = ez * wx * wy + uz
-        A1x = ax0 + r00 * fx + r01 * fy + r02 * fz
-        A1y = ay0 + r10 * fx + r11 * fy + r12 * fz
-        A1z = az0 + r20 * fx + r21 * fy + r22 * fz
         # Stage 2: Theta2 = h/2 u1.
         o2x, o2y, o2z = wx + hh * d1x, wy + hh * d1y, wz + hh * d1z
         d2x = ex * o2y * o2z + ux
         d2y = ey * o2z * o2x + uy
         d2z = ez * o2x * o2y + uz
         qx, qy, qz = hh * wx, hh * wy, hh * wz
-        # A2 = a0 + R exp(Theta) f/m, exp(Theta) f by Rodrigues on the vector.
+        # s2 = exp(Theta2) f/m by Rodrigues on the vector (the stage acceleration is a0 + R s2).
         th2 = qx * qx + qy * qy + qz * qz
         if th2 < _SERIES_TH2:
             a = 1.0 - th2 * (1.0 / 6.0 - th2 / 120.0)
@@ -226,9 +223,7 @@ class RigidBody:
         sx = fx + a * cx + b * (qy * cz - qz * cy)
         sy = fy + a * cy + b * (qz * cx - qx * cz)
         sz = fz + a * cz + b * (qx * cy - qy * cx)
-        A2x = ax0 + r00 * sx + r01 * sy + r02 * sz
-        A2y = ay0 + r10 * sx + r11 * sy + r12 * sz
-        A2z = az0 + r20 * sx + r21 * sy + r22 * sz
+        s2x, s2y, s2z = sx, sy, sz
         # Stage 3: Theta3 = h/2 u2 + h^2/8 u1 x u2.
         o3x, o3y, o3z = wx + hh * d2x, wy + hh * d2y, wz + hh * d2z
         d3x = ex * o3y * o3z + ux
@@ -236,7 +231,7 @@ class RigidBody:
         d3z = ez * o3x * o3y + uz
         c = 0.125 * h * h
         qx, qy, qz = hh * o2x + c * (wy * o2z - wz * o2y), hh * o2y + c * (wz * o2x - wx * o2z), hh * o2z + c * (wx * o2y - wy * o2x)
-        # A3 = a0 + R exp(Theta) f/m, exp(Theta) f by Rodrigues on the vector.
+        # s3 = exp(Theta3) f/m by Rodrigues on the vector (the stage acceleration is a0 + R s3).
         th2 = qx * qx + qy * qy + qz * qz
         if th2 < _SERIES_TH2:
             a = 1.0 - th2 * (1.0 / 6.0 - th2 / 120.0)
@@ -247,16 +242,14 @@ class RigidBody:
         sx = fx + a * cx + b * (qy * cz - qz * cy)
         sy = fy + a * cy + b * (qz * cx - qx * cz)
         sz = fz + a * cz + b * (qx * cy - qy * cx)
-        A3x = ax0 + r00 * sx + r01 * sy + r02 * sz
-        A3y = ay0 + r10 * sx + r11 * sy + r12 * sz
-        A3z = az0 + r20 * sx + r21 * sy + r22 * sz
+        s3x, s3y, s3z = sx, sy, sz
         # Stage 4: Theta4 = h u3.
         o4x, o4y, o4z = wx + h * d3x, wy + h * d3y, wz + h * d3z
         d4x = ex * o4y * o4z + ux
         d4y = ey * o4z * o4x + uy
         d4z = ez * o4x * o4y + uz
         qx, qy, qz = h * o3x, h * o3y, h * o3z
-        # A4 = a0 + R exp(Theta) f/m, exp(Theta) f by Rodrigues on the vector.
+        # s4 = exp(Theta4) f/m by Rodrigues on the vector, left in sx, sy, sz.
         th2 = qx * qx + qy * qy + qz * qz
         if th2 < _SERIES_TH2:
             a = 1.0 - th2 * (1.0 / 6.0 - th2 / 120.0)
@@ -267,9 +260,6 @@ class RigidBody:
         sx = fx + a * cx + b * (qy * cz - qz * cy)
         sy = fy + a * cy + b * (qz * cx - qx * cz)
         sz = fz + a * cz + b * (qx * cy - qy * cx)
-        A4x = ax0 + r00 * sx + r01 * sy + r02 * sz
-        A4y = ay0 + r10 * sx + r11 * sy + r12 * sz
-        A4z = az0 + r20 * sx + r21 * sy + r22 * sz
 
         c = h * h / 12.0
         qx = h6 * (wx + 2.0 * (o2x + o3x) + o4x) + c * (wy * o4z - wz * o4y)
@@ -278,13 +268,17 @@ class RigidBody:
         nwx = wx + h6 * (d1x + 2.0 * (d2x + d3x) + d4x)
         nwy = wy + h6 * (d1y + 2.0 * (d2y + d3y) + d4y)
         nwz = wz + h6 * (d1z + 2.0 * (d2z + d3z) + d4z)
-        # Position: RK4 with the stage velocities V, V + h/2 A1, V + h/2 A2, V + h A3.
-        npx = px + h * (Vx + h6 * (A1x + A2x + A3x))
-        npy = py + h * (Vy + h6 * (A1y + A2y + A3y))
-        npz = pz + h * (Vz + h6 * (A1z + A2z + A3z))
-        dVx = h6 * (A1x + 2.0 * (A2x + A3x) + A4x)
-        dVy = h6 * (A1y + 2.0 * (A2y + A3y) + A4y)
-        dVz = h6 * (A1z + 2.0 * (A2z + A3z) + A4z)
+        # Stage accelerations A_i = a0 + R s_i enter only as the RK4 sums, so R is applied to the
+        # sums: position with stage velocities V, V + h/2 A1, V + h/2 A2, V + h A3 gets
+        # h V + h^2/6 (A1 + A2 + A3); velocity gets h/6 (A1 + 2 A2 + 2 A3 + A4).
+        Fx, Fy, Fz = fx + s2x + s3x, fy + s2y + s3y, fz + s2z + s3z
+        npx = px + h * (Vx + h6 * (3.0 * ax0 + r00 * Fx + r01 * Fy + r02 * Fz))
+        npy = py + h * (Vy + h6 * (3.0 * ay0 + r10 * Fx + r11 * Fy + r12 * Fz))
+        npz = pz + h * (Vz + h6 * (3.0 * az0 + r20 * Fx + r21 * Fy + r22 * Fz))
+        Fx, Fy, Fz = fx + 2.0 * (s2x + s3x) + sx, fy + 2.0 * (s2y + s3y) + sy, fz + 2.0 * (s2z + s3z) + sz
+        dVx = h * ax0 + h6 * (r00 * Fx + r01 * Fy + r02 * Fz)
+        dVy = h * ay0 + h6 * (r10 * Fx + r11 * Fy + r12 * Fz)
+        dVz = h * az0 + h6 * (r20 * Fx + r21 * Fy + r22 * Fz)
 
         # R exp(Theta), exp by Rodrigues: E = I + a Q + b Q^2 with Q^2 = q q^T - |q|^2 I.
         th2 = qx * qx + qy * qy + qz * qz
