@@ -113,7 +113,8 @@ def run(args) -> int:
             except (NotImplementedError, RuntimeError):  # not the main thread / platform
                 pass
         pacing = f"lockstep {cfg.lockstep_step:g}s/datagram" if cfg.pacing == "lockstep" else f"realtime x{cfg.speed:g}"
-        print(f"{READY_PREFIX}; airframe {cfg.airframe.name}; pacing {pacing}; links {format_links(sim)}", flush=True)
+        print(f"{READY_PREFIX}; airframe {cfg.airframe.name}; pacing {pacing}; {cfg.signing.describe()}; "
+              f"links {format_links(sim)}", flush=True)
         if args.duration is not None:
             loop.call_later(args.duration, sim.stop)
         status = None if args.quiet else (lambda line: print(f"sim {line}", flush=True))

@@ -8,6 +8,9 @@
 Under lockstep pacing, `tick()` sends one datagram holding the given messages plus a TIMESYNC
 request and waits for the TIMESYNC answer, so each call advances simulated time by exactly one
 step and returns the simulated time (s) at which the datagram was handled.
+
+`MavClient(signing=SigningConfig(...))` signs what it sends and checks what it receives
+(`c.signing.counters` counts what it refused).
 """
 
 from __future__ import annotations
@@ -19,13 +22,17 @@ import time
 
 from pymavlink.dialects.v20 import common as mav
 
+from hexa_offboard.signing import SigningConfig, apply_signing
+
 
 class MavClient:
-    def __init__(self, sysid: int = 255, compid: int = 190, host: str = "127.0.0.1"):
+    def __init__(self, sysid: int = 255, compid: int = 190, host: str = "127.0.0.1",
+                 signing: SigningConfig | None = None):
         self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         self.sock.bind((host, 0))
         self.mav = mav.MAVLink(None, srcSystem=sysid, srcComponent=compid)
         self.mav.robust_parsing = True
+        self.signing = apply_signing(self.mav, signing or SigningConfig(), time.time())
         self.peer: tuple | None = None
         self.received: list = []  # every message parsed so far, in arrival order
         self._ts = 0

@@ -20,6 +20,7 @@ from dataclasses import dataclass, field, replace
 
 from hexa_offboard.airframe import Airframe, airframe_from_section, load_airframe
 from hexa_offboard.errors import ConfigError
+from hexa_offboard.signing import SigningConfig, signing_from_section
 from hexa_offboard.yamlcheck import Section, load_yaml_file
 from sim.params import PARAM_DEFS
 
@@ -124,6 +125,7 @@ class SimConfig:
     faults: FaultConfig = field(default_factory=FaultConfig)
     events: tuple = ()
     failsafe: FailsafeConfig = field(default_factory=FailsafeConfig)
+    signing: SigningConfig = field(default_factory=SigningConfig)  # applied on every link
 
     def link(self, name: str) -> LinkConfig:
         for link in self.links:
@@ -166,7 +168,7 @@ def config_from_data(data, source: str = "<data>", base_dir: str = ".") -> SimCo
     else:
         sec = top
         airframe = _read_airframe(sec, base_dir)
-    return _simulator_from_section(sec, airframe, source)
+    return _simulator_from_section(sec, airframe, source, base_dir)
 
 
 def _read_airframe(sec: Section, base_dir: str) -> Airframe:
@@ -179,7 +181,7 @@ def _read_airframe(sec: Section, base_dir: str) -> Airframe:
     raise sec.error("airframe", "expected a path to an airframe YAML or an airframe mapping")
 
 
-def _simulator_from_section(sec: Section, airframe: Airframe, source: str) -> SimConfig:
+def _simulator_from_section(sec: Section, airframe: Airframe, source: str, base_dir: str) -> SimConfig:
     sysid = sec.integer("system_id", 1, ge=1, le=255)
     compid = sec.integer("component_id", 1, ge=1, le=255)
     physics_rate = sec.number("physics_rate", 1000.0, ge=1000.0, le=20000.0)
@@ -211,6 +213,7 @@ def _simulator_from_section(sec: Section, airframe: Airframe, source: str) -> Si
     faults = _read_faults(sec.section("faults", {}))
     events = tuple(event_from_section(e, airframe.n_rotors) for e in sec.list_of_sections("events", []))
     failsafe = _read_failsafe(sec.section("failsafe", {}))
+    signing = signing_from_section(sec.section("signing", {}), base_dir)
     sec.finish()
     return SimConfig(
         airframe=airframe,
@@ -230,6 +233,7 @@ def _simulator_from_section(sec: Section, airframe: Airframe, source: str) -> Si
         faults=faults,
         events=events,
         failsafe=failsafe,
+        signing=signing,
     )
 
 

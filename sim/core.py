@@ -16,6 +16,7 @@ from dataclasses import dataclass, field
 import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
+from hexa_offboard.signing import SigningCounters, SigningSession, is_signing_rejection
 from sim import telemetry
 from sim.autoflight import AutoFlight
 from sim.autopilot import MAIN_AUTO, SUB_AUTO_LAND, SUB_AUTO_LOITER, Autopilot
@@ -30,7 +31,8 @@ from sim.vehicle import Vehicle
 class Counters:
     rx_datagrams: int = 0
     rx_messages: int = 0  # parsed messages accepted for handling
-    rx_malformed: int = 0  # bad CRC, truncated, unknown id, garbage
+    rx_malformed: int = 0  # bad CRC, truncated, garbage
+    rx_unknown: int = 0  # a message id the dialect does not know (its CRC cannot be checked)
     rx_foreign: int = 0  # addressed to another system or component
     rx_rejected: int = 0  # well-formed but absurd (out-of-range or non-finite values)
     rx_lost: int = 0  # dropped by the configured receive loss
@@ -38,9 +40,11 @@ class Counters:
     tx_lost: int = 0  # dropped by the configured transmit loss
     tx_no_peer: int = 0  # nobody to send to on that link yet
     per_link: dict = field(default_factory=dict)  # link -> {"rx": n, "tx": n}
+    signing: SigningCounters = field(default_factory=SigningCounters)  # every link's, summed
 
     def as_dict(self) -> dict:
-        d = {k: getattr(self, k) for k in self.__dataclass_fields__ if k != "per_link"}
+        d = {k: getattr(self, k) for k in self.__dataclass_fields__ if k not in ("per_link", "signing")}
+        d.update({f"rx_{k}": v for k, v in self.signing.as_dict().items()})
         d["per_link"] = {k: dict(v) for k, v in self.per_link.items()}
         return d
 
@@ -48,16 +52,23 @@ class Counters:
 class Link:
     """One MAVLink link's protocol state: encoder (own sequence numbers), parser, streams, peer."""
 
-    def __init__(self, cfg, sysid: int, compid: int):
+    def __init__(self, cfg, sysid: int, compid: int, signing: SigningSession, link_id: int):
         self.name = cfg.name
         self.cfg = cfg
-        self.encoder = mav.MAVLink(None, srcSystem=sysid, srcComponent=compid)
-        self.parser = mav.MAVLink(None, srcSystem=sysid, srcComponent=compid)
-        self.parser.robust_parsing = True
+        self._ids = (sysid, compid)
+        self._signing = signing
+        self.encoder = signing.attach(mav.MAVLink(None, srcSystem=sysid, srcComponent=compid), link_id)
+        self.reset_parser()
         self.peer = cfg.send_to
         self.default_interval = {n: (1.0 / hz if hz > 0 else math.inf) for n, hz in cfg.streams_hz.items()}
         self.interval = dict(self.default_interval)
         self.next_due = {n: 0.0 for n in self.interval}
+
+    def reset_parser(self) -> None:
+        """A fresh parser (after pymavlink raised); the replay state lives in the session."""
+        self.parser = mav.MAVLink(None, srcSystem=self._ids[0], srcComponent=self._ids[1])
+        self.parser.robust_parsing = True
+        self._signing.attach(self.parser)
 
     def set_interval(self, name: str, interval: float, now: float) -> None:
         self.interval[name] = interval
@@ -69,7 +80,10 @@ class Link:
 
 
 class SimCore:
-    def __init__(self, cfg: SimConfig):
+    """`unix_time`: the wall clock (s since 1970) at start, needed only with signing (the
+    initial signing timestamp); the shell passes it, the core reads no clock itself."""
+
+    def __init__(self, cfg: SimConfig, unix_time: float | None = None):
         self.cfg = cfg
         self.params = ParamTable(_initial_params(cfg))
         af = cfg.airframe
@@ -80,8 +94,16 @@ class SimCore:
         self.noise = SensorNoiseModel(cfg.faults.noise, rngs["noise"])
         self.rx_line = DelayLine(cfg.faults.rx, rngs["rx"])
         self.tx_line = DelayLine(cfg.faults.tx, rngs["tx"])
-        self.links = {lc.name: Link(lc, cfg.system_id, cfg.component_id) for lc in cfg.links}
-        self.counters = Counters(per_link={n: {"rx": 0, "tx": 0} for n in self.links})
+        if cfg.signing.enabled and unix_time is None:
+            raise ValueError("SimCore: signing is enabled, so pass unix_time (the wall clock at start)")
+        self.counters = Counters(per_link={lc.name: {"rx": 0, "tx": 0} for lc in cfg.links})
+        self.signing = SigningSession(cfg.signing, unix_time or 0.0, self.counters.signing)
+        # One link id per link (MAVLink: "normally the channel"), so a router that merges our links
+        # sees separate signing streams.
+        self.links = {
+            lc.name: Link(lc, cfg.system_id, cfg.component_id, self.signing, (cfg.signing.link_id + i) % 256)
+            for i, lc in enumerate(cfg.links)
+        }
         self.time = 0.0
         self.dt = 1.0 / cfg.physics_rate
         self.load = 0.0  # fraction of wall time spent computing, set by the shell
@@ -163,15 +185,20 @@ class SimCore:
                 msgs = lk.parser.parse_buffer(data) or []
             except Exception:  # pymavlink raises on some garbage even in robust mode
                 self.counters.rx_malformed += 1
-                lk.parser = _fresh_parser(self.cfg)
+                lk.reset_parser()
                 continue
             if lk.parser.buf_len() > 0:
                 # A datagram is a unit: a truncated packet at its end must not swallow the next one.
                 self.counters.rx_malformed += 1
                 _discard_partial(lk.parser)
             for msg in msgs:
-                if msg.get_type() == "BAD_DATA":
-                    self.counters.rx_malformed += 1
+                kind = msg.get_type()
+                if kind == "BAD_DATA":
+                    if not is_signing_rejection(msg):  # those the signing counters already hold
+                        self.counters.rx_malformed += 1
+                    continue
+                if kind.startswith("UNKNOWN_"):
+                    self.counters.rx_unknown += 1  # unverifiable: must not redirect our telemetry
                     continue
                 lk.peer = addr  # answer whoever talks to us
                 try:
@@ -238,12 +265,6 @@ def _discard_partial(parser) -> None:
     parser.buf_index = 0
     parser.expected_length = mav.HEADER_LEN_V1 + 2
     parser.have_prefix_error = False
-
-
-def _fresh_parser(cfg):
-    p = mav.MAVLink(None, srcSystem=cfg.system_id, srcComponent=cfg.component_id)
-    p.robust_parsing = True
-    return p
 
 
 def _initial_params(cfg: SimConfig) -> dict:

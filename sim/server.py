@@ -67,7 +67,7 @@ class Simulator:
 
     def __init__(self, config: SimConfig):
         self.config = config
-        self.core = SimCore(config)
+        self.core = SimCore(config, unix_time=time.time())
         self.addresses: dict[str, tuple[str, int]] = {}
         self.send_errors = 0
         self.overruns = 0
@@ -161,7 +161,12 @@ class Simulator:
             f"t={s.time:8.2f}s mode={s.mode:<11} {'ARMED   ' if s.armed else 'disarmed'} "
             f"{'landed' if s.landed else 'flying'} pos=({p[0]:+.2f},{p[1]:+.2f},{p[2]:+.2f}) "
             f"rx={c['rx_datagrams']} tx={c['tx_datagrams']} lost rx/tx={c['rx_lost']}/{c['tx_lost']} "
-            f"bad={c['rx_malformed']} foreign={c['rx_foreign']} rejected={c['rx_rejected']}"
+            f"bad={c['rx_malformed']} unknown={c['rx_unknown']} foreign={c['rx_foreign']} rejected={c['rx_rejected']}"
+            + (
+                f" unsigned={c['rx_unsigned_rejected']} badsig={c['rx_bad_signature']} replayed={c['rx_replayed']}"
+                if self.config.signing.enabled
+                else ""
+            )
         )
 
     def _snapshot(self) -> Snapshot:
@@ -201,6 +206,8 @@ class Simulator:
 
     def _advance(self, until: float) -> None:
         t0 = time.perf_counter()
+        if self.config.signing.enabled:
+            self.core.signing.advance_clock(time.time())
         self.core.advance(until)
         self._flush()
         t1 = time.perf_counter()
