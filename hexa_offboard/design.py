@@ -37,6 +37,8 @@ PARALLEL_TOL = 1e-9
 RANK3_TOL = 1e-9
 # Vertex enumeration of the zero-torque thrust slice is exact but combinatorial; cap its size.
 MAX_VERTEX_CANDIDATES = 2_000_000
+# Points per block in the radius kernel: large enough to amortise numpy calls, small enough for cache.
+_CHUNK = 4096
 
 
 # ------------------------------------------------------------------------- zonotope radii
@@ -66,10 +68,8 @@ def zonotope_inscribed_radius(generators, lower=-1.0, upper=1.0) -> np.ndarray:
     return out.reshape(batch)
 
 
-_CHUNK = 4096
-
-
 def _radius_chunk(Gb, half, mid, symmetric):
+    """The radius formula of the module docstring for generators Gb (N, 3, B), limits (N, B)."""
     n = Gb.shape[0]
     gx, gy, gz = (np.ascontiguousarray(Gb[:, c]) for c in range(3))  # (N, B)
     i, j, t_ab, t_c, others, trip, sign = _pair_tables(n)

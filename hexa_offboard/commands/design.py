@@ -80,6 +80,9 @@ def add_arguments(p) -> None:
 
 
 def run(args) -> int:
+    if args.airframe and args.plots:
+        raise ConfigError("--plots draws the paper's figures; it cannot be combined with --airframe",
+                          source="command line", key="--plots")
     if args.airframe:
         report = design.airframe_report(load_airframe(args.airframe))
         if args.json:
@@ -126,7 +129,7 @@ def _settings(args) -> dict:
 # ------------------------------------------------------------------------------ compute
 
 
-def _case(opt: design.Optimum) -> dict:
+def _case(opt: design.Optimum, paper_setting: bool) -> dict:
     out = {
         "c_F": opt.c_F,
         "alpha_deg": math.degrees(opt.alpha),
@@ -139,7 +142,7 @@ def _case(opt: design.Optimum) -> dict:
     if not opt.unique:
         out["tied_from_deg"] = [math.degrees(x) for x in opt.tied_from]
         out["tied_to_deg"] = [math.degrees(x) for x in opt.tied_to]
-    paper = PAPER_TABLE1.get(opt.c_F)
+    paper = PAPER_TABLE1.get(opt.c_F) if paper_setting else None
     if paper:
         out["paper"] = {"alpha_deg": paper[0], "beta_deg": 0.0, "F_min": paper[1], "T_min": paper[2]}
     return out
@@ -149,6 +152,12 @@ def _pct(new, ref):
     return 100.0 * (new - ref) / ref if ref else None
 
 
+def _units(lambda_max) -> str:
+    if lambda_max == 1.0:
+        return "F_min and zeta in units of lambda_max, T_min in lambda_max * m (claims: always these units)"
+    return f"F_min and zeta in N, T_min in N m, for lambda_max = {lambda_max:g} N (claims: in units of lambda_max)"
+
+
 def compute(c_f, arm_length=1.0, gamma=0.0, lambda_max=1.0, spins=DEFAULT_SPINS) -> dict:
     """Every number the command prints, as a JSON-ready dict."""
     geo = dict(arm_length=arm_length, gamma=gamma, spins=spins, lambda_max=lambda_max)
@@ -156,6 +165,8 @@ def compute(c_f, arm_length=1.0, gamma=0.0, lambda_max=1.0, spins=DEFAULT_SPINS)
     for c in (1.0, 0.0, CHOSEN_C_F):
         if c not in optima:
             optima[c] = design.optimise_tilt(c, **geo, find_ties=True)
+    # The printed tables are for L = 1, gamma = 0, lambda_max = 1: compare only there.
+    paper_setting = arm_length == 1.0 and gamma == 0.0 and lambda_max == 1.0
     ref1, ref2 = optima[1.0], optima[0.0]
     table2 = {
         "reference": {"case1": "c_F = 1", "case2": "c_F = 0"},
@@ -168,7 +179,7 @@ def compute(c_f, arm_length=1.0, gamma=0.0, lambda_max=1.0, spins=DEFAULT_SPINS)
                 "T_change_vs_case2_pct": _pct(optima[c].T_min, ref2.T_min),
                 **({"paper": dict(zip(
                     ("F_change_vs_case1_pct", "T_change_vs_case1_pct", "F_change_vs_case2_pct", "T_change_vs_case2_pct"),
-                    PAPER_TABLE2[c]))} if c in PAPER_TABLE2 else {}),
+                    PAPER_TABLE2[c]))} if paper_setting and c in PAPER_TABLE2 else {}),
             }
             for c in c_f
         ],
@@ -179,9 +190,10 @@ def compute(c_f, arm_length=1.0, gamma=0.0, lambda_max=1.0, spins=DEFAULT_SPINS)
             "gamma_m": gamma,
             "lambda_max": lambda_max,
             "spins": list(spins),
-            "units": "F_min and zeta in units of lambda_max, T_min in lambda_max * m",
+            "paper_setting": paper_setting,
+            "units": _units(lambda_max),
         },
-        "cases": [_case(optima[c]) for c in c_f],
+        "cases": [_case(optima[c], paper_setting) for c in c_f],
         "table2": table2,
         "claims": _claims(optima[CHOSEN_C_F], geo),
     }
@@ -207,8 +219,8 @@ def _claims(chosen: design.Optimum, geo: dict) -> dict:
     at_paper = design.hexagon_summary(math.radians(PAPER_CHOSEN_ALPHA_DEG), 0.0, **geo)
     conv = design.hexagon_summary(0.0, 0.0, **geo)
     no_drag = dict(geo, gamma=0.0)
-    with_drag = dict(geo, gamma=geo["gamma"] or 0.01 * geo["arm_length"])
-    conv_drag = design.hexagon_summary(0.0, 0.0, **with_drag)
+    conv_drag = design.hexagon_summary(0.0, 0.0, **dict(geo, gamma=geo["gamma"] or 0.01 * geo["arm_length"]))
+    conv_no_drag = design.hexagon_summary(0.0, 0.0, **no_drag)
     quick = dict(grid_step_deg=2.0)  # sweeps: a 2 deg start grid is ample, the zoom refines
     betas = {o.c_F: math.degrees(o.beta) for o in design.optimise_tilts(BETA_ZERO_C_F, **geo, **quick)}
     # Remark 1: alpha* against L at gamma = 0, and its spread over gamma at small L (both spins).
@@ -246,6 +258,7 @@ def _claims(chosen: design.Optimum, geo: dict) -> dict:
             "max_up_force": conv.max_up_force / lam,
             "F_min": conv.F_min / lam,
             "rank": conv.rank,
+            "rank_without_drag": conv_no_drag.rank,
             "rank_with_drag": conv_drag.rank,
             "fully_actuated": conv.rank == 6,
             "unit": "lambda_max",
@@ -287,10 +300,15 @@ def _text(res: dict) -> str:
         f"Tilt design of the hexarotor (paper Section II): L = {s['arm_length_m']:g} m, gamma = {s['gamma_m']:g} m, "
         f"lambda_max = {s['lambda_max']:g}, spins {s['spins']}"
     )
-    out.append("F_min: force guaranteed in every direction (units of lambda_max); T_min: torque about every axis "
-               "(lambda_max * m); zeta = c_F F_min + (1 - c_F) T_min / L.")
+    out.append("F_min: force guaranteed in every direction; T_min: torque about every axis; "
+               "zeta = c_F F_min + (1 - c_F) T_min / L.")
+    out.append(f"Units: {s['units']}.")
     out.append("")
-    out.append("Table I  optimum over 0 <= alpha, beta <= 90 deg           (paper's printed value in brackets)")
+    if s["paper_setting"]:
+        out.append("Table I  optimum over 0 <= alpha, beta <= 90 deg           (paper's printed value in brackets)")
+    else:
+        out.append("Table I  optimum over 0 <= alpha, beta <= 90 deg   (the paper's tables are for L = 1 m, gamma = 0, "
+                   "lambda_max = 1: not shown)")
     out.append(f"  {'c_F':>5s}  {'alpha* deg':>15s}  {'beta* deg':>11s}  {'F_min':>15s}  {'T_min':>15s}  {'zeta':>6s}")
     notes = []
     for c in res["cases"]:
@@ -313,7 +331,7 @@ def _text(res: dict) -> str:
             )
     out.extend(notes)
     out.append("")
-    out.append("Table II  change of F_min and T_min in %           (paper's printed value in brackets)")
+    out.append("Table II  change of F_min and T_min in %" + ("           (paper's printed value in brackets)" if s["paper_setting"] else ""))
     out.append(f"  {'c_F':>5s}  {'F vs c_F=1':>17s}  {'T vs c_F=1':>17s}  {'F vs c_F=0':>17s}  {'T vs c_F=0':>17s}")
     keys = ("F_change_vs_case1_pct", "T_change_vs_case1_pct", "F_change_vs_case2_pct", "T_change_vs_case2_pct")
     for r in res["table2"]["rows"]:
@@ -352,8 +370,8 @@ def _claims_text(cl: dict) -> list[str]:
          + ("the same at zero torque" if abs(up["ours_zero_torque"] - up["ours"]) < 1e-9 else f"{up['ours_zero_torque']:.3f} at zero torque")
          + f"); {up['at_paper_alpha']:.3f} at {pa} deg"),
         ("conventional hex (alpha = beta = 0) [lambda_max]", "6, upward only",
-         f"{conv['max_up_force']:.3f} upward, F_min {conv['F_min']:.3f}; rank {conv['rank']} of 6 "
-         f"({conv['rank_with_drag']} with drag): not fully actuated"),
+         f"{conv['max_up_force']:.3f} upward, F_min {conv['F_min']:.3f}; M has rank {conv['rank_without_drag']} of 6 "
+         f"without drag, {conv['rank_with_drag']} with: not fully actuated"),
         ("torque about the upward axis [lambda_max m]", "conv.: drag only",
          f"conventional {yaw['conventional']:.3f} (6 gamma); ours {yaw['ours']:.3f}"),
         ("only axial tilt: beta* = 0 for c_F < 1", "yes",
