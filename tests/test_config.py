@@ -1,0 +1,228 @@
+"""Deployment YAML: every bad value ends with exit code 2 and one line naming the file and key."""
+
+import copy
+import os
+
+import pytest
+import yaml
+
+from hexa_offboard import cli
+from hexa_offboard.config import load_deployment
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+AIRFRAMES = os.path.join(ROOT, "config", "airframes")
+
+BASE = {
+    "airframe": os.path.join(AIRFRAMES, "tilted_hex_1p5kg.yaml"),
+    "simulator": {"anything": "is the simulator's business"},
+    "link": {"connection": "udpin:127.0.0.1:14540", "fc_system_id": 1},
+    "telemetry": {"source": "attitude_position", "rate_hz": 250},
+    "control": {
+        "rate_hz": 250,
+        "gains": {"kp1": [2.0, 2.0, 2.0], "kp2": 13.5, "kd": [0.4, 0.4, 0.55, 9.0, 9.0, 9.0]},
+        "actuator": {"message": "set_actuator_control_target", "group": 0},
+    },
+    "handshake": {"auto_offboard": False, "auto_arm": False},
+    "mission": {
+        "takeoff": {"height_m": 1.5, "duration_s": 3.0},
+        "trajectory": {"type": "paper", "duration_s": 16.0, "ramp_s": 2.0, "radius_m": 1.0},
+        "land": {"speed_m_s": 0.5},
+    },
+    "failsafe": {"telemetry_timeout_s": 0.5, "on_telemetry_loss": "stop"},
+    "logging": {"dir": "logs"},
+}
+
+WAYPOINTS = {"type": "waypoints", "points": [{"position_m": [1.0, 0.0, -1.5], "transit_s": 2.0}]}
+
+
+def write(tmp_path, data, name="deploy.yaml"):
+    path = tmp_path / name
+    path.write_text(yaml.safe_dump(data))
+    return str(path)
+
+
+def mutate(path_keys, value):
+    data = copy.deepcopy(BASE)
+    node = data
+    *parents, last = path_keys
+    for k in parents:
+        node = node[k]
+    if value is DELETE:
+        del node[last]
+    else:
+        node[last] = value
+    return data
+
+
+DELETE = object()
+
+# (keys to change, new value, the key the message must name)
+BAD = [
+    # link
+    (["link", "connection"], 14540, "link.connection"),
+    (["link", "connection"], "serial", "link.connection"),
+    (["link", "connection"], "udpin:localhost:99999", "link.connection"),
+    (["link", "connection"], DELETE, "link.connection"),
+    (["link", "system_id"], "one", "link.system_id"),
+    (["link", "system_id"], 0, "link.system_id"),
+    (["link", "component_id"], 256, "link.component_id"),
+    (["link", "fc_system_id"], "autopilot", "link.fc_system_id"),
+    (["link", "fc_system_id"], 0, "link.fc_system_id"),
+    (["link", "fc_component_id"], 2.5, "link.fc_component_id"),
+    (["link", "fc_timeout_s"], -1, "link.fc_timeout_s"),
+    (["link", "fc_timeout_s"], "10s", "link.fc_timeout_s"),
+    (["link", "heartbeat_timeout_s"], 0.5, "link.heartbeat_timeout_s"),
+    (["link", "baud"], 57600, "link.baud"),
+    # telemetry
+    (["telemetry", "source"], "gps", "telemetry.source"),
+    (["telemetry", "rate_hz"], 5, "telemetry.rate_hz"),
+    (["telemetry", "rate_hz"], [250], "telemetry.rate_hz"),
+    (["telemetry", "request_rates"], "yes", "telemetry.request_rates"),
+    (["telemetry", "max_state_age_s"], 0.001, "telemetry.max_state_age_s"),
+    (["telemetry", "max_skew_s"], 0, "telemetry.max_skew_s"),
+    (["telemetry", "sources"], "odometry", "telemetry.sources"),
+    # control
+    (["control", "rate_hz"], 5000, "control.rate_hz"),
+    (["control", "rate_hz"], True, "control.rate_hz"),
+    (["control", "gains"], DELETE, "control.gains"),
+    (["control", "gains", "kp2"], -1.0, "control.gains.kp2"),
+    (["control", "gains", "kp2"], "stiff", "control.gains.kp2"),
+    (["control", "gains", "kp1"], [1.0, 2.0], "control.gains.kp1"),
+    (["control", "gains", "kp1"], [-1.0, 2.0, 2.0], "control.gains.kp1"),
+    (["control", "gains", "kd"], [1.0, 2.0], "control.gains.kd"),
+    (["control", "gains", "ki"], 1.0, "control.gains.ki"),
+    (["control", "gravity_m_s2"], 0, "control.gravity_m_s2"),
+    (["control", "actuator", "message"], "hil_actuator_controls", "control.actuator.message"),
+    (["control", "actuator", "group"], -1, "control.actuator.group"),
+    (["control", "actuator", "set_index"], "first", "control.actuator.set_index"),
+    (["control", "actuator", "target_system"], 999, "control.actuator.target_system"),
+    # handshake
+    (["handshake", "auto_arm"], "true", "handshake.auto_arm"),
+    (["handshake", "auto_offboard"], 1, "handshake.auto_offboard"),
+    (["handshake", "stream_before_offboard_s"], 0.1, "handshake.stream_before_offboard_s"),
+    (["handshake", "timeout_s"], 0, "handshake.timeout_s"),
+    (["handshake", "auto_land"], True, "handshake.auto_land"),
+    # mission
+    (["mission", "takeoff", "height_m"], 0.1, "mission.takeoff.height_m"),
+    (["mission", "takeoff", "duration_s"], "slow", "mission.takeoff.duration_s"),
+    (["mission", "trajectory", "type"], "loop", "mission.trajectory.type"),
+    (["mission", "trajectory", "radius_m"], 5.0, "mission.trajectory.radius_m"),
+    (["mission", "trajectory", "ramp_s"], 9.0, "mission.trajectory.ramp_s"),
+    (["mission", "trajectory", "omega_rad_s"], 0, "mission.trajectory.omega_rad_s"),
+    (["mission", "trajectory", "attitude_scale"], -1, "mission.trajectory.attitude_scale"),
+    (["mission", "trajectory", "points"], [], "mission.trajectory.points"),
+    (["mission", "land", "speed_m_s"], 0, "mission.land.speed_m_s"),
+    (["mission", "land", "sink_m"], 2.0, "mission.land.sink_m"),
+    (["mission", "land", "flare"], 1, "mission.land.flare"),
+    # failsafe
+    (["failsafe", "on_telemetry_loss"], "panic", "failsafe.on_telemetry_loss"),
+    (["failsafe", "on_fc_lost"], "land", "failsafe.on_fc_lost"),
+    (["failsafe", "on_signal"], "ignore", "failsafe.on_signal"),
+    (["failsafe", "telemetry_timeout_s"], 0.01, "failsafe.telemetry_timeout_s"),
+    (["failsafe", "telemetry_lost_s"], 0.1, "failsafe.telemetry_lost_s"),
+    (["failsafe", "land_timeout_s"], -5, "failsafe.land_timeout_s"),
+    # logging
+    (["logging", "dir"], "", "logging.dir"),
+    (["logging", "dir"], 7, "logging.dir"),
+    (["logging", "tlog"], "on", "logging.tlog"),
+    (["logging", "flush_interval_s"], 0, "logging.flush_interval_s"),
+    # top level
+    (["extras"], {"a": 1}, "extras"),
+    (["link"], DELETE, "link"),
+    (["airframe"], 5, "airframe"),
+    (["airframe"], DELETE, "airframe"),
+    (["airframe"], "no_such_airframe.yaml", "airframe"),
+    (["airframe"], os.path.join(AIRFRAMES, "conventional_hex.yaml"), "airframe"),  # rank 4
+]
+
+BAD_WAYPOINTS = [
+    (["points", 0, "position_m"], [1.0, 0.0, 0.0], "mission.trajectory.points[0].position_m"),  # on the ground
+    (["points", 0, "position_m"], [1.0, 0.0], "mission.trajectory.points[0].position_m"),
+    (["points", 0, "transit_s"], DELETE, "mission.trajectory.points[0].transit_s"),
+    (["points", 0, "attitude_deg"], ["level", 0.0, 0.0], "mission.trajectory.points[0].attitude_deg[0]"),
+    (["points", 0, "speed"], 1.0, "mission.trajectory.points[0].speed"),
+]
+
+
+def expect_exit_2(capsys, path, key):
+    code = cli.main(["check", "--config", path])
+    err = capsys.readouterr().err.strip()
+    assert code == 2, err
+    assert err.count("\n") == 0 and "Traceback" not in err
+    assert key in err and os.path.basename(path) in err
+    return err
+
+
+@pytest.mark.parametrize("keys, value, key", BAD, ids=[f"{b[2]}={b[1]!r}"[:60] for b in BAD])
+def test_bad_value_exits_2_naming_the_key(tmp_path, capsys, keys, value, key):
+    expect_exit_2(capsys, write(tmp_path, mutate(keys, value)), key)
+
+
+@pytest.mark.parametrize("keys, value, key", BAD_WAYPOINTS, ids=[b[2] for b in BAD_WAYPOINTS])
+def test_bad_waypoint_exits_2_naming_the_key(tmp_path, capsys, keys, value, key):
+    data = mutate(["mission", "trajectory"], copy.deepcopy(WAYPOINTS))
+    node = data["mission"]["trajectory"]
+    for k in keys[:-1]:
+        node = node[k]
+    if value is DELETE:
+        del node[keys[-1]]
+    else:
+        node[keys[-1]] = value
+    expect_exit_2(capsys, write(tmp_path, data), key)
+
+
+def test_bad_value_inside_the_airframe_file_names_that_file(tmp_path, capsys):
+    af = yaml.safe_load(open(os.path.join(AIRFRAMES, "tilted_hex_1p5kg.yaml")))
+    af["mass"] = -1.5
+    (tmp_path / "frame.yaml").write_text(yaml.safe_dump(af))
+    path = write(tmp_path, mutate(["airframe"], "frame.yaml"))  # relative to the deployment
+    code = cli.main(["check", "--config", path])
+    err = capsys.readouterr().err
+    assert code == 2 and "frame.yaml" in err and "mass" in err
+
+
+def test_missing_deployment_file(tmp_path, capsys):
+    expect_missing = str(tmp_path / "nowhere.yaml")
+    assert cli.main(["check", "--config", expect_missing]) == 2
+    assert "nowhere.yaml" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("kind", ["directory", "binary", "malformed", "permission"])
+def test_unreadable_deployment_file(tmp_path, capsys, kind):
+    path = tmp_path / "deploy.yaml"
+    if kind == "directory":
+        path.mkdir()
+    elif kind == "binary":
+        path.write_bytes(b"link:\n  connection: \xff\xfe\n")
+    elif kind == "malformed":
+        path.write_text("link: [unclosed\n")
+    else:
+        if os.geteuid() == 0:
+            pytest.skip("root reads any file regardless of its mode")
+        path.write_text(yaml.safe_dump(BASE))
+        path.chmod(0)
+    assert cli.main(["check", "--config", str(path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "deploy.yaml" in err and err.count("\n") == 0
+
+
+def test_valid_deployment_reads_into_typed_values(tmp_path):
+    data = mutate(["link", "fc_system_id"], None)
+    dep = load_deployment(write(tmp_path, data))
+    assert dep.link.fc_system_id is None  # null: the first autopilot heard
+    assert dep.link.endpoint.kind == "udpin" and dep.link.endpoint.port == 14540
+    assert dep.link.component_id == 191  # MAV_COMP_ID_ONBOARD_COMPUTER by default
+    assert dep.handshake.auto_arm is False and dep.handshake.disarm_when_done is False
+    assert dep.control.gains.kp2 == 13.5 and dep.control.gains.kd.shape == (6, 6)
+    assert dep.mission.trajectory.radius_m == 1.0 and dep.failsafe.on_signal == "land"
+    assert dep.airframe.n_rotors == 6
+    with pytest.raises(Exception):
+        dep.link.system_id = 3  # frozen
+
+
+@pytest.mark.parametrize("name", ["sitl.yaml", "px4_serial_example.yaml"])
+def test_shipped_deployments_are_valid(capsys, name):
+    path = os.path.join(ROOT, "config", name)
+    assert cli.main(["check", "--config", path]) == 0, capsys.readouterr().err
+    out = capsys.readouterr().out
+    assert "rank 6" in out and "hover margin" in out
