@@ -7,11 +7,11 @@
 Twist T = [omega; v] and wrench W = [tau; f] are in body coordinates; v = R^T d(xi)/dt (eq. 17).
 Written out, (15) is J omega' = J omega x omega + tau and m v' = m v x omega + m R^T g + f.
 
-The integrator is RKMK4 (Runge-Kutta-Munthe-Kaas, classical RK4 tableau) on SO(3) x R^3: the
-attitude advances as R exp(Theta) with Theta from the dexp^-1 series (terms up to the double
-commutator, enough for order 4), so R stays a rotation to rounding; position and the world-frame
-velocity R v are in a vector space, where RKMK is plain RK4. This is the same method as RKMK4 on
-SE(3) but cheaper, and it is exact for free fall.
+The integrator is RKMK4 (Runge-Kutta-Munthe-Kaas, classical RK4 tableau, in its form with the
+fewest commutators) on the group SO(3) x R^3: the attitude advances as R exp(Theta), so R stays a
+rotation to rounding; position and the world-frame velocity R v live in a vector space, where
+RKMK is plain RK4. It has the order of RKMK4 on SE(3) (4, tests/test_dynamics.py), costs less,
+and is exact for free fall. Body wrenches are held constant over a step (zero-order hold).
 
 The hot path works on flat tuples of Python floats (`RigidBody.step_flat`): state
 x = (R row-major 9, p 3, omega 3, v 3), wrench w = (tau 3, f 3). Small numpy arrays cost about a
