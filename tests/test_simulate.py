@@ -170,3 +170,24 @@ def test_blown_up_state_raises_floating_point_error():
     s = RigidBodyState(np.eye(3), np.zeros(3), np.array([np.inf, 0.0, 0.0]), np.zeros(3))
     with pytest.raises(FloatingPointError):
         body.step(s, np.zeros(6), 0.01)
+
+
+@pytest.mark.parametrize("tty", [True, False])
+def test_progress_output(tty):
+    import io
+
+    from hexa_offboard.commands.simulate import Progress
+
+    class Stream(io.StringIO):
+        def isatty(self):
+            return tty
+
+    out = Stream()
+    bar = Progress(out)
+    for k in range(101):
+        bar(k / 100)
+    text = out.getvalue()
+    if tty:
+        assert text.count("\r") == 101 and text.endswith("100 %\n")
+    else:
+        assert text.splitlines() == [f"simulating: {p} %" for p in range(0, 101, 10)]

@@ -23,7 +23,10 @@ trajectory, initial state and impulses; every value the paper leaves open is mar
   --out DIR     simulation.csv (header with units) and simulation.npz
   --json        one JSON object: phi_initial, phi_final, phi_before_disturbance,
                 phi_peak_after_disturbance, recovery_time_s, max_force_N, max_torque_Nm,
-                wall_time_s, realtime_factor (docs/simulate.md defines each)
+                wall_time_s, realtime_factor (docs/simulate.md defines each); with
+                allocation: true also saturated_fraction (share of steps with a rotor at a
+                limit) and max_unallocated_wrench {torque_Nm, force_N} (docs/allocation.md);
+                --plots then adds fig10_rotor_thrusts.png
 
 examples:
   hexa-offboard simulate --plots out/
@@ -154,14 +157,35 @@ def load_setup(path: str, duration=None, dt=None) -> SimulationSetup:
 
     body = RigidBody(airframe.mass, inertia, gravity)
     controller = GeometricController(gains, airframe.mass, inertia, gravity)
-    wrench_map = allocation_wrench_map(airframe, C) if use_allocation else None
+    wrench_map = None
+    if use_allocation:
+        controller = StateTap(controller)  # the allocator's gravity priority needs the attitude
+        wrench_map = allocation_wrench_map(airframe, C, gravity, controller)
     return SimulationSetup(body, controller, trajectory, initial, tuple(impulses), dt, duration, fraction, wrench_map, path)
 
 
-def allocation_wrench_map(airframe, C):
+class StateTap:
+    """The controller, remembering the last flat state it was given (for the wrench map)."""
+
+    def __init__(self, controller):
+        self.controller = controller
+        self.x = None
+
+    def evaluate_flat(self, x, r):
+        self.x = x
+        return self.controller.evaluate_flat(x, r)
+
+    def __getattr__(self, name):
+        return getattr(self.controller, name)
+
+
+def allocation_wrench_map(airframe, C, gravity=None, tap=None):
     """wrench -> allocator -> motor commands -> rotor thrusts -> the wrench they produce.
 
     C (3x3) maps the airframe's FRD axes to the simulation's body axes (identity or FLU<->FRD).
+    With `gravity` (world vector) and a StateTap, the allocator gets the gravity-compensating
+    force m R^T (-g) as its priority force (docs/allocation.md); otherwise torque first, then force.
+    Extras per step: rotor thrusts (N), saturated flags, and the unallocated wrench (FRD axes).
     """
     from hexa_offboard.allocation import Allocator
     from hexa_offboard.motors import MotorMap
@@ -170,12 +194,18 @@ def allocation_wrench_map(airframe, C):
     motors = MotorMap.from_airframe(airframe)
     C6 = np.kron(np.eye(2), C)
     M = C6 @ airframe.effectiveness  # rotor thrusts -> wrench in the simulation's body axes
+    weight = None if gravity is None or tap is None else -airframe.mass * np.asarray(gravity, dtype=float)
 
     def wrench_map(t, wrench):
-        res = allocator.allocate(C6 @ wrench)
+        priority = None
+        if weight is not None and tap.x is not None:
+            R = np.array(tap.x[:9]).reshape(3, 3)
+            priority = C @ (R.T @ weight)  # C is its own inverse
+        res = allocator.allocate(C6 @ wrench, priority_force=priority)
         thrusts = motors.command_to_thrust(motors.thrust_to_command(res.thrusts))
-        return M @ thrusts, {"thrusts": thrusts, "saturated": bool(np.any(res.saturated))}
+        return M @ thrusts, {"thrusts": thrusts, "saturated": res.saturated, "unallocated": res.unallocated}
 
+    wrench_map.thrust_limits = (airframe.thrust_min, airframe.thrust_max)
     return wrench_map
 
 
@@ -196,7 +226,17 @@ def summarize(res, recovery_fraction: float, duration: float) -> dict:
         "max_torque_Nm": float(np.linalg.norm(res.applied[:, :3], axis=1).max()),
         "wall_time_s": res.wall_time_s,
         "realtime_factor": duration / res.wall_time_s if res.wall_time_s > 0 else None,
+        "saturated_fraction": None,
+        "max_unallocated_wrench": None,
     }
+    if "saturated" in res.extras:  # allocation: true
+        sat = np.asarray(res.extras["saturated"], dtype=bool).reshape(len(t), -1)
+        un = np.asarray(res.extras["unallocated"], dtype=float).reshape(len(t), 6)
+        out["saturated_fraction"] = float(np.mean(sat.any(axis=1)))
+        out["max_unallocated_wrench"] = {
+            "torque_Nm": float(np.linalg.norm(un[:, :3], axis=1).max()),
+            "force_N": float(np.linalg.norm(un[:, 3:], axis=1).max()),
+        }
     dt = t[1] - t[0] if len(t) > 1 else 0.0
     kicks = [imp.time for imp in res.impulses if len(t) > 1 and imp.time <= t[-1] - dt]
     if kicks:
@@ -208,9 +248,9 @@ def summarize(res, recovery_fraction: float, duration: float) -> dict:
         out["phi_before_disturbance"] = before
         out["phi_peak_after_disturbance"] = peak
         if len(above) == 0:
-            out["recovery_time_s"] = float(t[k0 + 1] - t[k0])
+            out["recovery_time_s"] = round(float(t[k0 + 1] - t[k0]), 9)
         elif above[-1] + 1 < len(after):
-            out["recovery_time_s"] = float(t[k0 + 2 + above[-1]] - t[k0])
+            out["recovery_time_s"] = round(float(t[k0 + 2 + above[-1]] - t[k0]), 9)
     return out
 
 
@@ -264,7 +304,7 @@ def write_outputs(res, out_dir: str, source: str) -> list[str]:
     return [csv_path, npz_path]
 
 
-def write_plots(res, out_dir: str) -> list[str]:
+def write_plots(res, out_dir: str, thrust_limits=None) -> list[str]:
     from hexa_offboard.errors import require_matplotlib
 
     plt = require_matplotlib()
@@ -322,6 +362,24 @@ def write_plots(res, out_dir: str) -> list[str]:
     paths.append(os.path.join(out_dir, "fig9_control_wrench.png"))
     fig.savefig(paths[-1], dpi=120)
     plt.close(fig)
+
+    if "thrusts" in res.extras:  # allocation: true
+        thrusts = np.asarray(res.extras["thrusts"], dtype=float)
+        lo, hi = thrust_limits if thrust_limits is not None else (None, None)
+        fig, axes = plt.subplots(thrusts.shape[1], 1, figsize=(7, 1.4 * thrusts.shape[1] + 1), sharex=True)
+        for i, ax in enumerate(np.atleast_1d(axes)):
+            ax.plot(t, thrusts[:, i], color=f"C{i}", lw=1)
+            if lo is not None:
+                ax.axhline(hi[i], color="k", ls=":", lw=0.8)
+                ax.axhline(lo[i], color="k", ls=":", lw=0.8)
+            ax.set_ylabel(f"rotor {i + 1} (N)")
+            mark(ax)
+        np.atleast_1d(axes)[0].set_title("rotor thrusts and their limits (dotted)")
+        np.atleast_1d(axes)[-1].set_xlabel("t (s)")
+        fig.tight_layout()
+        paths.append(os.path.join(out_dir, "fig10_rotor_thrusts.png"))
+        fig.savefig(paths[-1], dpi=120)
+        plt.close(fig)
     return paths
 
 
@@ -342,8 +400,8 @@ class Progress:
                 if pct >= 100:
                     self.stream.write("\n")
                 self.stream.flush()
-        elif pct // 10 != self.last // 10 if self.last >= 0 else True:
-            self.stream.write(f"simulating: {pct} %\n")
+        elif self.last < 0 or pct // 10 != self.last // 10:
+            self.stream.write(f"simulating: {pct // 10 * 10} %\n")
             self.stream.flush()
         self.last = pct
 
@@ -362,7 +420,7 @@ def run(args) -> int:
     if args.out:
         written += write_outputs(res, args.out, setup.source)
     if args.plots:
-        written += write_plots(res, args.plots)
+        written += write_plots(res, args.plots, getattr(setup.wrench_map, "thrust_limits", None))
     if args.json:
         print(json.dumps(summary, indent=2))
     else:
@@ -377,6 +435,10 @@ def run(args) -> int:
         print(f"  {'recovery_time_s':28s} {'not recovered' if rt is None else f'{rt:.3f} s'}")
         print(f"  {'max_force_N':28s} {summary['max_force_N']:.3f} N")
         print(f"  {'max_torque_Nm':28s} {summary['max_torque_Nm']:.3f} N m")
+        if summary["saturated_fraction"] is not None:
+            un = summary["max_unallocated_wrench"]
+            print(f"  {'saturated_fraction':28s} {summary['saturated_fraction']:.3f}")
+            print(f"  {'max_unallocated_wrench':28s} {un['torque_Nm']:.3f} N m, {un['force_N']:.3f} N")
     for p in written:
         print(f"wrote {p}", file=sys.stderr)
     return 0
