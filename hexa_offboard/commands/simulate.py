@@ -392,7 +392,7 @@ class Progress:
         self.last = -1
 
     def __call__(self, fraction: float) -> None:
-        pct = int(fraction * 100)
+        pct = int(fraction * 100 + 1e-9)  # 0.29 * 100 is 28.999...
         if self.tty:
             if pct != self.last:
                 bar = "#" * (pct // 4)
