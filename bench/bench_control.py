@@ -71,11 +71,9 @@ def run(quick: bool = False) -> dict:
 
     # The Section V run: 20 s at 1 kHz (quick: 5 s), wall time per simulated second.
     duration = 5.0 if quick else 20.0
-    walls, cpus = [], []
+    walls = []
     for _ in range(1 if quick else 3):
-        c0 = time.process_time()
         res = simulate(body, ctrl, traj, START, 1e-3, duration, impulses=[Impulse(7.0, (0.5, 0.5, 0.0))])
-        cpus.append((time.process_time() - c0) / duration)
         walls.append(res.wall_time_s / duration)
     base_span = 0.2 if quick else 1.0
     t0 = time.perf_counter()
@@ -87,8 +85,7 @@ def run(quick: bool = False) -> dict:
         "p99": float(max(walls)),
         "unit": "s/s",
         "baseline_median": base_per_s,
-        "note": f"real-time factor {1.0 / med:.0f}x over {duration:g} s at 1 kHz (target >= 50x; "
-        f"{1.0 / float(np.median(cpus)):.0f}x by CPU time, which other processes disturb less); "
+        "note": f"real-time factor {1.0 / med:.0f}x over {duration:g} s at 1 kHz (target >= 50x); "
         f"numpy baseline {1.0 / base_per_s:.1f}x (timed over {base_span:g} s)",
     }
     return results
