@@ -165,6 +165,7 @@ class Allocator:
         self._thrust_tol = 1e-12 * max(bound, 1.0)
         self._range = max(float(np.max(self._hi - self._lo)) if act.size else 1.0, 1.0)
         self._build_fast_paths(rank)
+        self._warm = None  # the general solver's last working set (per working-rotor set)
         return wrench_capability(Ma, self._lo, self._hi, failed=tuple(int(i) for i in np.flatnonzero(self._failed)))
 
     def _build_fast_paths(self, rank: int) -> None:
@@ -209,6 +210,28 @@ class Allocator:
         self._QUTp = (Q.T @ U @ Tp).tolist()  # d x 3
         self._UTp = (U @ Tp).tolist()  # 3 x 3
         self._Q = Q.tolist()  # 3 x d
+        self._T_l = T.tolist()
+        self._U_l = U.tolist()
+        # Facets of the weighted torque zonotope Wt T.box (normals t_i x t_j): rows for _project3
+        # as -nu . z >= -h(nu), and nu . t_k per rotor to read off the face's thrusts.
+        wt = self._weights[:3]
+        Gw = wt[:, None] * T
+        rows, rhs, dots = [], [], []
+        scale = float(np.abs(Gw).max())
+        for i, j in itertools.combinations(range(na), 2):
+            nu = np.cross(Gw[:, i], Gw[:, j])
+            ln = float(np.linalg.norm(nu))
+            if ln <= 1e-9 * scale * scale:
+                continue
+            for sgn in (1.0, -1.0):
+                v = sgn * nu / ln
+                d = v @ Gw
+                rows.append(tuple((-v).tolist()))
+                rhs.append(-float(np.sum(np.maximum(d * self._hi, d * self._lo))))
+                dots.append(d.tolist())
+        self._tz_rows, self._tz_rhs, self._tz_dots = rows, rhs, dots
+        self._faces: dict = {}  # free-rotor sets of torque-zonotope faces -> _face_data
+        self._wt_l = wt.tolist()
 
     # -- the hot path
     def allocate(self, wrench, priority_force=None) -> AllocationResult:
@@ -263,6 +286,7 @@ class Allocator:
                  for q, m in zip(self._Qt, self._QUTp)]
             rhs = [v for a, l, h in zip(xp, lo, hi) for v in (l - a, a - h)]
             rows = self._cons_v
+            floor = False
             if priority_force is not None:
                 p0, p1, p2 = priority_force.tolist()
                 pn = math.sqrt(p0 * p0 + p1 * p1 + p2 * p2)
@@ -273,14 +297,119 @@ class Allocator:
                     Q = self._Q
                     rows = rows + [tuple(n0 * Q[0][k] + n1 * Q[1][k] + n2 * Q[2][k] for k in range(self._d))]
                     rhs.append(g - (n0 * fp[0] + n1 * fp[1] + n2 * fp[2]))
+                    floor = ((n0, n1, n2), g)
             z = _project3(c, rows, rhs) if self._d == 3 else _project(c, rows, rhs)
             if z is None:
-                return None
+                x = self._torque_out_of_reach(wl, floor)
+                if x is None:
+                    return None
+                return self._finish(w, wl, x)
             if self._d == 3:
                 z0, z1, z2 = z
                 x = [a + r0 * z0 + r1 * z1 + r2 * z2 for a, (r0, r1, r2) in zip(xp, self._Zc)]
             else:
                 x = [a + sum(rk * zk for rk, zk in zip(r, z)) for a, r in zip(xp, self._Zc)]
+        return self._finish(w, wl, x)
+
+    def _torque_out_of_reach(self, wl, floor):
+        """Level 1 and 2 when the torque is out of reach (the usual saturated case otherwise).
+
+        tau* = the projection of tau onto the torque zonotope T.box (Wt metric, facets
+        precomputed). The thrusts giving tau* are those with every rotor the face's normals see at
+        the bound that maximises them, and the others (F) solving T_F x_F = r inside their limits.
+        If that set keeps the gravity floor (`floor` = (n, g), or False), (tau*, no shortfall) is
+        the level-1 optimum, and level 2 is a projection over the face's free thrusts (often one
+        dimension), by the same dual method. Returns the thrusts (list) or None: the general
+        solver then decides (for instance when torque and lift must be traded).
+        """
+        wt = self._wt_l
+        c = [wt[0] * wl[0], wt[1] * wl[1], wt[2] * wl[2]]
+        active: list[int] = []
+        z = _project3(c, self._tz_rows, self._tz_rhs, active_out=active)
+        if z is None or not active:
+            return None  # no zonotope facet active: tau is reachable, the floor was the problem
+        tau_star = [z[0] / wt[0], z[1] / wt[1], z[2] / wt[2]]
+        na = len(self._lo_l)
+        lo, hi = self._lo_l, self._hi_l
+        x = [None] * na
+        for a in active:  # every rotor a normal sees sits at the bound that maximises it
+            for k, ck in enumerate(self._tz_dots[a]):
+                if abs(ck) > 1e-9:
+                    b = hi[k] if ck > 0.0 else lo[k]
+                    if x[k] is not None and x[k] != b:
+                        return None
+                    x[k] = b
+        free = tuple(k for k in range(na) if x[k] is None)
+        face = self._face_data(free)
+        if face is None:
+            return None
+        Tp, Zc, Qt, d = face
+        T, U = self._T_l, self._U_l
+        fixed = [k for k in range(na) if x[k] is not None]
+        r = [tau_star[i] - sum(T[i][k] * x[k] for k in fixed) for i in range(3)]
+        xp = [sum(row[i] * r[i] for i in range(3)) for row in Tp]  # particular x_F
+        for k, v in zip(free, xp):
+            x[k] = v
+        # the particular solution must reproduce tau* (the face is consistent)
+        scale = 1.0 + max(map(abs, tau_star))
+        for i in range(3):
+            if abs(sum(T[i][k] * x[k] for k in range(na)) - tau_star[i]) > 1e-9 * scale:
+                return None
+        if d == 0:
+            if any(not lo[k] - 1e-9 <= x[k] <= hi[k] + 1e-9 for k in free):
+                return None
+        else:
+            fres = [wl[3 + i] - sum(U[i][k] * x[k] for k in range(na)) for i in range(3)]
+            cv = [sum(q[i] * fres[i] for i in range(3)) for q in Qt]
+            rows, rhs = [], []
+            for k, zr in zip(free, Zc):
+                rows.append(zr)
+                rhs.append(lo[k] - x[k])
+                rows.append(tuple(-v for v in zr))
+                rhs.append(x[k] - hi[k])
+            if floor:
+                (n0, n1, n2), g = floor
+                nU = [n0 * U[0][k] + n1 * U[1][k] + n2 * U[2][k] for k in range(na)]
+                rows.append(tuple(sum(nU[k] * zr[j] for k, zr in zip(free, Zc)) for j in range(d)))
+                rhs.append(g - sum(nU[k] * x[k] for k in range(na)))
+            v = _project(cv, rows, rhs)
+            if v is None:
+                return None
+            for k, zr in zip(free, Zc):
+                x[k] += sum(a * b for a, b in zip(zr, v))
+            return x
+        if floor:
+            (n0, n1, n2), g = floor
+            U = self._U_l
+            up = sum((n0 * U[0][k] + n1 * U[1][k] + n2 * U[2][k]) * x[k] for k in range(na))
+            if up < g - 1e-9 * (1.0 + abs(g)):
+                return None  # torque and lift must be traded: the general solver does it
+        return x
+
+    def _face_data(self, free):
+        """Cached per set of free rotors F: (T_F^+ rows, Zc rows, Q^T rows, d) with Zc spanning
+        null(T_F) scaled so that U_F Zc = Q has orthonormal columns; None if U_F is singular there."""
+        cached = self._faces.get(free)
+        if cached is not None or free in self._faces:
+            return cached
+        F = list(free)
+        TF, UF = self._Ma[:3, F], self._Ma[3:, F]
+        rt = _rank(TF) if F else 0
+        Tp = np.linalg.pinv(TF, rcond=_RANK_TOL) if F else np.zeros((0, 3))
+        d = len(F) - rt  # the face's free directions (the free torques span the face's plane)
+        data = (Tp.tolist(), [], [], 0)
+        if d:
+            Z = np.linalg.svd(TF)[2][rt:].T
+            Qm, Rm = np.linalg.qr(UF @ Z)
+            data = None  # a force-blind free direction: level 3 needed, the general solver does it
+            if _rank(Rm) == d:
+                data = (Tp.tolist(), [tuple(r) for r in (Z @ np.linalg.inv(Rm)).tolist()], Qm.T.tolist(), d)
+        self._faces[free] = data
+        return data
+
+    def _finish(self, w, wl, x) -> AllocationResult:
+        """Result arrays for the working rotors' thrusts x (a list), snapped into the box."""
+        lo, hi = self._lo_l, self._hi_l
         na = len(x)
         tol = self._thrust_tol * 1e3
         sat = [False] * na
@@ -375,9 +504,15 @@ class Allocator:
         nz = lo.size
         x_ls = self._P @ target
         z = np.zeros(nz)
-        z[:n] = np.minimum(np.maximum(x_ls, self._lo), self._hi)
         state = np.zeros(nz, dtype=np.int8)
-        state[:n] = np.where(x_ls <= self._lo, -1, np.where(x_ls >= self._hi, 1, 0))
+        if self._warm is not None:
+            # Start from the last solution's rotors at limits: in closed loop consecutive requests
+            # are alike, and the active set changes by a rotor or two (any feasible start is valid).
+            state[:n] = self._warm
+            z[:n] = np.where(self._warm < 0, self._lo, np.where(self._warm > 0, self._hi, np.clip(x_ls, self._lo, self._hi)))
+        else:
+            z[:n] = np.minimum(np.maximum(x_ls, self._lo), self._hi)
+            state[:n] = np.where(x_ls <= self._lo, -1, np.where(x_ls >= self._hi, 1, 0))
         if nz > n:  # slacks consistent with the hard equality
             along = float(E[0, :n] @ z[:n])
             z[n] = max(0.0, e0[0] - along)
@@ -401,6 +536,7 @@ class Allocator:
             self.hit_iteration_limit += capped
             El = El + Al
         x = np.minimum(np.maximum(np.array(zl[:n]), self._lo), self._hi)  # rounding only: steps stay in the box
+        self._warm = np.array(sl[:n], dtype=np.int8)
         return self._result(x, w, exact=None)
 
 
@@ -619,8 +755,11 @@ def _project(c, rows, rhs, max_iter: int = 60):
     return z
 
 
-def _project3(c, rows, rhs, max_iter: int = 60):
-    """_project for 3-D with the arithmetic unrolled (the torque-first hot path); same method."""
+def _project3(c, rows, rhs, max_iter: int = 60, active_out=None):
+    """_project for 3-D with the arithmetic unrolled (the torque-first hot path); same method.
+
+    If `active_out` is a list, the indices of the active constraints at the optimum are put in it.
+    """
     z0, z1, z2 = c
     scale = 1.0 + max(map(abs, rhs)) + abs(z0) + abs(z1) + abs(z2)
     tol = 1e-12 * scale
@@ -695,6 +834,8 @@ def _project3(c, rows, rhs, max_iter: int = 60):
         g2 -= ui * a[2]
     if max(abs(g0), abs(g1), abs(g2)) > 1e-8 * scale:
         return None
+    if active_out is not None:
+        active_out[:] = active
     return [z0, z1, z2]
 
 

@@ -390,3 +390,29 @@ def test_zero_torque_radius_below_fmin_in_general():
             assert lp.status == 2
             misses += 1
     assert misses > 0
+
+
+@pytest.mark.parametrize("failed", [None, 3])
+def test_fast_paths_agree_with_the_general_solver(real, failed):
+    """Two independent algorithms for the same lexicographic problem: the dual-method projection
+    (with the torque-zonotope face when the torque is out of reach) and the primal active set."""
+    alloc = Allocator.from_airframe(real)
+    if failed is not None:
+        alloc.set_rotor_failed(failed)
+    rng = np.random.default_rng(10)
+    fast = face = 0
+    for k in range(300):
+        w = np.concatenate([rng.normal(size=3) * rng.uniform(0.1, 12), rng.normal(size=3) * rng.uniform(5, 60)])
+        pf = rng.normal(size=3) * 10 if k % 2 else None
+        quick = alloc._fast_saturated(w, w.tolist(), pf)
+        alloc._warm = None
+        general = alloc._saturated(w, pf)
+        if quick is None:
+            continue
+        fast += 1
+        face += np.abs(general.unallocated[:3]).max() > 1e-9
+        np.testing.assert_allclose(quick.thrusts, general.thrusts, atol=1e-7)
+        assert quick.exact == general.exact
+        np.testing.assert_array_equal(quick.saturated, general.saturated)
+    assert fast > 200 and face > 80  # both routes exercised
+    assert alloc.hit_iteration_limit == 0

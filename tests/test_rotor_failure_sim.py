@@ -156,3 +156,39 @@ def test_tilted_hover_on_five_rotors_rejects_a_disturbance_except_along_the_lost
     assert abs(drift[0]) > 0.05
     assert drift[1] == pytest.approx(drift[0], rel=0.1)
     assert np.linalg.norm(res.position[-1] - HOME) > 5 * np.linalg.norm(nominal.position[-1] - HOME)
+
+
+def test_simulate_command_with_allocation_reports_saturation(capsys, tmp_path):
+    """`hexa-offboard simulate` with allocation: true adds the allocator's figures and thrust plot."""
+    import json
+    import os
+
+    import yaml
+
+    from hexa_offboard import cli
+    from hexa_offboard.commands.simulate import DEFAULT_CONFIG
+
+    paper = os.path.normpath(DEFAULT_CONFIG)
+    with open(paper) as fh:
+        cfg = yaml.safe_load(fh)
+    cfg["allocation"] = True
+    cfg["airframe"] = os.path.abspath(os.path.join(os.path.dirname(paper), cfg["airframe"]))
+    path = tmp_path / "alloc.yaml"
+    path.write_text(yaml.safe_dump(cfg))
+    pytest.importorskip("matplotlib")
+    argv = ["simulate", "--config", str(path), "--duration", "3", "--dt", "0.005", "--json", "--out", str(tmp_path), "--plots", str(tmp_path)]
+    assert cli.main(argv) == 0
+    s = json.loads(capsys.readouterr().out)
+    data = np.load(tmp_path / "simulation.npz")
+    sat = data["extra_saturated"]
+    unalloc = data["extra_unallocated"]
+    thrusts = data["extra_thrusts"]
+    assert sat.shape == thrusts.shape == (len(data["t_s"]), 6)
+    # the summary is what the logged series say
+    assert s["saturated_fraction"] == pytest.approx(np.mean(sat.any(axis=1)))
+    assert 0.0 < s["saturated_fraction"] < 1.0  # the paper's tumbling start saturates some steps
+    assert s["max_unallocated_wrench"]["torque_Nm"] == pytest.approx(np.linalg.norm(unalloc[:, :3], axis=1).max())
+    assert s["max_unallocated_wrench"]["force_N"] == pytest.approx(np.linalg.norm(unalloc[:, 3:], axis=1).max())
+    af = load_airframe(cfg["airframe"])
+    assert np.all(thrusts <= af.thrust_max + 1e-9) and np.all(thrusts >= af.thrust_min - 1e-9)
+    assert (tmp_path / "fig10_rotor_thrusts.png").stat().st_size > 10_000
