@@ -74,26 +74,26 @@ def exp_so3(w) -> np.ndarray:
     else:
         th = math.sqrt(th2)
         a = math.sin(th) / th
-        b = (1.0 - math.cos(th)) / th2
+        b = 2.0 * math.sin(0.5 * th) ** 2 / th2  # (1 - cos th) / th^2 without cancellation
     return np.eye(3) + a * W + b * (W @ W)
 
 
 def log_so3(R) -> np.ndarray:
-    """Rotation vector w with exp_so3(w) == R, |w| <= pi; robust near 0 and pi."""
+    """Rotation vector w with exp_so3(w) == R, |w| <= pi; well conditioned near 0 and pi."""
     R = np.asarray(R, dtype=float)
-    c = max(-1.0, min(1.0, 0.5 * (np.trace(R) - 1.0)))
-    th = math.acos(c)
-    s = R[[2, 0, 1], [1, 2, 0]] - R[[1, 2, 0], [2, 0, 1]]  # 2 sin(th) * axis
+    s = R[[2, 0, 1], [1, 2, 0]] - R[[1, 2, 0], [2, 0, 1]]  # 2 sin(th) n
+    c = 0.5 * (np.trace(R) - 1.0)
+    sn = 0.5 * np.linalg.norm(s)
+    th = math.atan2(sn, c)             # well conditioned at 0 and at pi
     if th < 1e-4:
         return 0.5 * (1.0 + th * th / 6.0) * s
-    if math.pi - th > 1e-4:
+    if th < 3.0:
         return th / (2.0 * math.sin(th)) * s
-    # Near pi: axis from the symmetric part, R + I = 2 n n^T (1 - cos) ~ 2 n n^T.
-    B = 0.5 * (R + np.eye(3))
+    # Near pi the skew part vanishes: take the axis from sym(R) - cos(th) I = (1 - cos th) n n^T.
+    B = 0.5 * (R + R.T) - c * np.eye(3)
     k = int(np.argmax(np.diag(B)))
-    n = B[:, k] / math.sqrt(max(B[k, k], 1e-300))
-    n /= np.linalg.norm(n)
-    if n @ s < 0.0:  # pick the sign consistent with the (small) skew part
+    n = B[:, k] / np.linalg.norm(B[:, k])
+    if n @ s < 0.0:
         n = -n
     return th * n
 
@@ -103,7 +103,9 @@ def _left_jacobian_coeffs(th2: float):
     if th2 < _EPS:
         return 0.5 - th2 / 24.0, 1.0 / 6.0 - th2 / 120.0
     th = math.sqrt(th2)
-    return (1.0 - math.cos(th)) / th2, (th - math.sin(th)) / (th2 * th)
+    if th2 < 1e-3:
+        return 0.5 - th2 / 24.0 + th2 * th2 / 720.0, 1.0 / 6.0 - th2 / 120.0 + th2 * th2 / 5040.0
+    return 2.0 * math.sin(0.5 * th) ** 2 / th2, (th - math.sin(th)) / (th2 * th)
 
 
 def exp_se3(T) -> np.ndarray:
@@ -125,7 +127,7 @@ def log_se3(H) -> np.ndarray:
         d = 1.0 / 12.0 + th2 / 720.0
     else:
         th = math.sqrt(th2)
-        d = (1.0 - th * math.sin(th) / (2.0 * (1.0 - math.cos(th)))) / th2
+        d = (1.0 - 0.5 * th / math.tan(0.5 * th)) / th2 if th2 > 1e-3 else 1.0 / 12.0 + th2 / 720.0 + th2 * th2 / 30240.0
     Vinv = np.eye(3) - 0.5 * W + d * (W @ W)
     return np.concatenate([w, Vinv @ H[:3, 3]])
 

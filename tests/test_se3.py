@@ -76,12 +76,8 @@ def test_ad_is_the_lie_bracket():
 
 # --------------------------------------------------------------------------- exp / log
 
-# se3.log_so3 for pi - theta <= 1e-4 takes the axis from the column of (R + I)/2, which also holds
-# the skew term sin(theta)/2 n~ and (1 + cos theta)/2 I: an error of order pi - theta (1e-4 rad at
-# pi - 1e-4), and theta from acos near -1 loses half the digits. Taking theta = atan2(|s|/2, c)
-# and n n^T = (sym(R) - cos(theta) I) / (1 - cos(theta)) is exact to ~1e-15 (checked offline).
-# Reported to the owner of se3.py; strict, so the marker must go when it is fixed.
-LOG_NEAR_PI = pytest.mark.xfail(strict=True, reason="se3.log_so3 loses accuracy within 1e-4 rad of pi")
+# Near pi the axis must come from sym(R) - cos(theta) I = (1 - cos theta) n n^T and theta from
+# atan2; a cruder formula loses digits of order pi - theta. These angles pin that.
 
 
 def near_pi_tol(angle):
@@ -91,7 +87,7 @@ def near_pi_tol(angle):
 @pytest.mark.parametrize(
     "angle",
     [0.0, 1e-12, 1e-8, 1e-5, 1e-3, 0.5, 2.0, math.pi - 1e-3]
-    + [pytest.param(math.pi - d, marks=LOG_NEAR_PI) for d in (1e-4, 1e-6, 1e-9)],
+    + [math.pi - d for d in (1e-4, 1e-6, 1e-9)],
 )
 def test_so3_exp_log_round_trip(angle):
     rng = np.random.default_rng(int(angle * 1e6))
@@ -112,17 +108,15 @@ def test_so3_log_at_exactly_pi_gives_a_valid_axis():
         assert close(exp_so3(w), R, 1e-12)
 
 
-# exp_se3/log_se3 switch to Taylor series only below theta^2 = 1e-8; just above, 1 - cos(theta)
-# and theta - sin(theta) are formed by subtraction and lose ~8 digits (1e-8 m error at 1e-4 rad).
-# Harmless for flight, but a defect of the maths module; reported, strict marker as above.
-SE3_SMALL = pytest.mark.xfail(strict=True, reason="se3 exp/log: cancellation just above the Taylor switch")
+# Just above a Taylor-series switch, 1 - cos(theta) and theta - sin(theta) formed by subtraction
+# lose ~8 digits; 1e-4 rad pins the cancellation-free forms.
 
 
 @pytest.mark.parametrize(
     "angle",
     [0.0, 1e-9, 1e-6, 1e-2, 1.0, 3.0]
-    + [pytest.param(1e-4, marks=SE3_SMALL)]
-    + [pytest.param(math.pi - d, marks=LOG_NEAR_PI) for d in (1e-4, 1e-8)],
+    + [1e-4]
+    + [math.pi - d for d in (1e-4, 1e-8)],
 )
 def test_se3_exp_log_round_trip(angle):
     rng = np.random.default_rng(int(angle * 1e6) + 1)
