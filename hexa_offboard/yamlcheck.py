@@ -10,6 +10,7 @@ Every failure raises `ConfigError(reason, source=file, key="dotted.key")`.
 
 from __future__ import annotations
 
+import difflib
 import math
 import os
 from typing import Any
@@ -77,7 +78,9 @@ class Section:
         self._used.add(name)
         if name not in self.data:
             if default is _MISSING:
-                raise self.error(name, "required key is missing")
+                near = difflib.get_close_matches(name, [str(k) for k in self.data], n=1)
+                hint = f" (found '{near[0]}': a typo?)" if near else ""
+                raise self.error(name, "required key is missing" + hint)
             return default
         return self.data[name]
 

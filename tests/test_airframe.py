@@ -187,3 +187,14 @@ def test_paper_config_matches_the_parametrisation():
     ref = Airframe("ref", 0.6, np.diag([0.5, 0.5, 2.0]), tilted_hexagon_rotors(0.5, math.radians(45.0), 0.0, thrust_max=10.0))
     assert np.allclose(af.effectiveness, ref.effectiveness, rtol=0, atol=1e-15)
     assert af.mass == 0.6 and np.allclose(af.inertia, np.diag([0.5, 0.5, 2.0]))
+
+
+def test_misspelt_required_key_is_pointed_out(tmp_path):
+    from hexa_offboard.airframe import load_airframe
+    from hexa_offboard.errors import ConfigError
+
+    path = tmp_path / "typo.yaml"
+    path.write_text("mas: 1.0\ninertia: [1, 1, 1]\nrotors: []\n")
+    with pytest.raises(ConfigError) as exc:
+        load_airframe(str(path))
+    assert exc.value.key == "mass" and "'mas'" in str(exc.value)
