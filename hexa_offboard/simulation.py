@@ -15,6 +15,7 @@ time, so the change of momentum equals the impulse whatever dt is.
 from __future__ import annotations
 
 import gc
+from array import array
 import time as _time
 from dataclasses import dataclass, field
 
@@ -49,7 +50,7 @@ class SimulationResult:
     state: np.ndarray  # (N+1, 18) flat states (R row-major, p, omega, v)
     impulses: tuple = ()
     extras: dict = field(default_factory=dict)  # name -> (N+1, ...) arrays from the wrench map
-    wall_time_s: float = 0.0
+    wall_time_s: float = 0.0  # simulate() itself: the closed loop and building these arrays
 
     @property
     def phi(self) -> np.ndarray:
@@ -79,6 +80,7 @@ def simulate(
         raise ValueError(f"dt must be > 0, got {dt}")
     if not duration >= 0.0:
         raise ValueError(f"duration must be >= 0, got {duration}")
+    wall0 = _time.perf_counter()
     n = int(round(duration / dt))
     kicks = {}
     for imp in impulses:
@@ -88,25 +90,29 @@ def simulate(
     kicks = {k: tuple(w.tolist()) for k, w in kicks.items()}
 
     evaluate, step = controller.evaluate_flat, body.step_flat
-    states, outputs, applied_log = [], [], []
-    keep_state, keep_output = states.append, outputs.append
+    # One row of C doubles per sample: state 18, wrench 6, T_e 6, phi_rot, phi_trans. Floats go
+    # back to Python's free list each step instead of living on in ~1e5 tuples (faster).
+    log = array("d")
+    extend, append = log.extend, log.append
+    applied_log: list = []
     extras: dict[str, list] = {}
     x = initial_state.flat()
     every = max(1, n // 100)
     chunk = _CHUNK
     refs: list = []
     gc_was_enabled = gc.isenabled()
-    gc.disable()  # the loop makes ~1e5 tuples and no cycles: collections would only cost time
-    wall0 = _time.perf_counter()
+    gc.disable()  # the loop makes no reference cycles: collections would only cost time
     try:
         for k in range(n + 1):
             j = k % chunk
             if j == 0:  # the reference is open loop: sample it vectorised, a chunk at a time
                 refs = trajectory.sample_many(np.arange(k, min(k + chunk, n + 1)) * dt).tolist()
-            out = evaluate(x, refs[j])
-            keep_state(x)
-            keep_output(out)
-            w = out[0]
+            w, phi_r, phi_t, te = evaluate(x, refs[j])
+            extend(x)
+            extend(w)
+            extend(te)
+            append(phi_r)
+            append(phi_t)
             if wrench_map is not None:
                 w, more = wrench_map(k * dt, np.array(w))
                 w = tuple(np.asarray(w, dtype=float).tolist())
@@ -123,23 +129,21 @@ def simulate(
     except (FloatingPointError, OverflowError) as exc:
         raise SimulationDiverged(f"the simulation diverged at t = {k * dt:.4g} s ({exc}); check the gains and dt") from None
     finally:
-        wall = _time.perf_counter() - wall0
         if gc_was_enabled:
             gc.enable()
+    rows = np.frombuffer(log, dtype=float).reshape(n + 1, 32)
+    state, wrenches = rows[:, :18].copy(), rows[:, 18:24].copy()
+    wall = _time.perf_counter() - wall0
     if progress is not None:
         progress(1.0)
-    state = np.array(states)
     if not np.all(np.isfinite(state)):
         k = int(np.argmax(~np.all(np.isfinite(state), axis=1)))
         raise SimulationDiverged(f"the simulation diverged at t = {k * dt:.4g} s (non-finite state); check the gains and dt")
-    wrenches = np.array([o[0] for o in outputs])
-    errors = [(o[1], o[2], *o[3]) for o in outputs]
-    e = np.array(errors)
     return SimulationResult(
         t=np.arange(n + 1) * dt,
-        phi_rot=e[:, 0],
-        phi_trans=e[:, 1],
-        twist_error=e[:, 2:8],
+        phi_rot=rows[:, 30].copy(),
+        phi_trans=rows[:, 31].copy(),
+        twist_error=rows[:, 24:30].copy(),
         wrench=wrenches,
         applied=np.array(applied_log) if applied_log else wrenches,
         state=state,
