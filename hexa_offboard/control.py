@@ -20,12 +20,12 @@ about 1 us per small numpy call; `hexa_offboard.control_reference` is the same m
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
 from hexa_offboard.dynamics import RigidBodyState, check_inertia
-from hexa_offboard.errors import ConfigError
 from hexa_offboard.yamlcheck import Section
 
 
@@ -88,7 +88,10 @@ def gains_from_section(sec: Section) -> Gains:
         for i, row in enumerate(raw):
             if not isinstance(row, (list, tuple)) or len(row) != 6:
                 raise sec.error(f"kd[{i}]", "expected a row of 6 numbers")
-            rows.append([sec._check_number(f"kd[{i}][{j}]", v) for j, v in enumerate(row)])
+            for j, v in enumerate(row):
+                if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                    raise sec.error(f"kd[{i}][{j}]", f"expected a finite number, got {v!r}")
+            rows.append([float(v) for v in row])
         kd = np.array(rows)
     else:
         raise sec.error("kd", "expected 6 diagonal values or a 6x6 matrix")

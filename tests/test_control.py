@@ -209,6 +209,7 @@ def test_gains_from_section(data, kp1):
         (dict(kp1=10, kp2=3, kd=[5, 5, 5, 2, 2, -2]), "gains.kd"),
         (dict(kp1=10, kp2=3, kd=[5, 5, 5]), "gains.kd"),
         (dict(kp1=10, kp2=3, kd=[[1] * 6] * 5 + [[1] * 5]), "gains.kd[5]"),
+        (dict(kp1=10, kp2=3, kd=[[1] * 6] * 5 + [[1] * 5 + ["x"]]), "gains.kd[5][5]"),
         (dict(kp1=10, kp2=3, kd=[5, 5, 5, 2, 2, 2], kp3=1), "gains.kp3"),
         (dict(kp2=3, kd=[5, 5, 5, 2, 2, 2]), "gains.kp1"),
     ],
