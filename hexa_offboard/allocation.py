@@ -166,6 +166,7 @@ class Allocator:
         self._range = max(float(np.max(self._hi - self._lo)) if act.size else 1.0, 1.0)
         self._build_fast_paths(rank)
         self._warm = None  # the general solver's last working set (per working-rotor set)
+        self._warm_w = None  # and the request it solved
         return wrench_capability(Ma, self._lo, self._hi, failed=tuple(int(i) for i in np.flatnonzero(self._failed)))
 
     def _build_fast_paths(self, rank: int) -> None:
@@ -505,9 +506,12 @@ class Allocator:
         x_ls = self._P @ target
         z = np.zeros(nz)
         state = np.zeros(nz, dtype=np.int8)
-        if self._warm is not None:
-            # Start from the last solution's rotors at limits: in closed loop consecutive requests
-            # are alike, and the active set changes by a rotor or two (any feasible start is valid).
+        wl = w.tolist()
+        near = self._warm is not None and max(abs(a - b) for a, b in zip(wl, self._warm_w)) <= 0.1 * (1.0 + max(map(abs, wl)))
+        self._warm_w = wl
+        if near:
+            # A request close to the last one (closed loop): start from the last solution's rotors at
+            # limits, the active set changes by a rotor or two (any feasible start is valid).
             state[:n] = self._warm
             z[:n] = np.where(self._warm < 0, self._lo, np.where(self._warm > 0, self._hi, np.clip(x_ls, self._lo, self._hi)))
         else:
@@ -570,22 +574,20 @@ def _bounded_ls(A, b, E, x, state, lo, hi, x_range, step_tol, max_iter):
         g = [sum(h * v for h, v in zip(row, x)) - c for row, c in zip(H, Atb)]
         F = [i for i in range(nz) if state[i] == 0]
         nf = len(F)
-        size = nf + m
-        K = [[0.0] * size for _ in range(size)]
-        for a_, i in enumerate(F):
-            Hi = H[i]
-            Ka = K[a_]
-            for c_, j in enumerate(F):
-                Ka[c_] = Hi[j]
-            for r in range(m):
-                Ka[nf + r] = K[nf + r][a_] = E[r][i]
-        rhs = [-g[i] for i in F] + [0.0] * m
-        sol = _solve_consistent(K, rhs)
-        p = sol[:nf]
-        mu = sol[nf:]
-        # The decrease of the objective along p is p'Hp (times 1/2); a singular Hessian lets p
-        # carry a zero-curvature direction, so stationarity is judged by the decrease, not by |p|.
-        decrease = sum(p[a_] * sum(K[a_][c_] * p[c_] for c_ in range(nf)) for a_ in range(nf))
+        step = None
+        if m == 0 and nf >= k_rows:
+            # No equalities: the minimum-norm step p = -A_F^+ res, through the small k x k system
+            # (A_F A_F^T) y = res when A_F has full row rank (else the KKT system below).
+            AF = [[row[i] for i in F] for row in A]
+            y = _solve_small([[sum(a * b for a, b in zip(ra, rb)) for rb in AF] for ra in AF], res)
+            if y is not None:
+                p = [-sum(AF[r][a_] * y[r] for r in range(k_rows)) for a_ in range(nf)]
+                step = p, [], sum(sum(a * v for a, v in zip(ra, p)) ** 2 for ra in AF)
+        if step is None:
+            step = _kkt_step(H, E, F, g)
+        # decrease = p'Hp (twice the objective's decrease along p); a singular Hessian lets p carry
+        # a zero-curvature direction, so stationarity is judged by the decrease, not by |p|.
+        p, mu, decrease = step
         if nf == 0 or decrease <= 1e-13 * obj or max(map(abs, p)) <= step_tol:
             worst, k = -mult_tol, -1
             for i in range(nz):
@@ -621,6 +623,23 @@ def _bounded_ls(A, b, E, x, state, lo, hi, x_range, step_tol, max_iter):
     return x, state, True
 
 
+def _kkt_step(H, E, F, g):
+    """(p, mu, p'Hp) from the KKT system of the free variables F with E_F p = 0."""
+    nf, m = len(F), len(E)
+    size = nf + m
+    K = [[0.0] * size for _ in range(size)]
+    for a_, i in enumerate(F):
+        Hi = H[i]
+        Ka = K[a_]
+        for c_, j in enumerate(F):
+            Ka[c_] = Hi[j]
+        for r in range(m):
+            Ka[nf + r] = K[nf + r][a_] = E[r][i]
+    sol = _solve_consistent(K, [-g[i] for i in F] + [0.0] * m)
+    p = sol[:nf]
+    return p, sol[nf:], sum(p[a_] * sum(K[a_][c_] * p[c_] for c_ in range(nf)) for a_ in range(nf))
+
+
 def _solve_consistent(K, rhs):
     """A solution of the symmetric, consistent (possibly singular) system K y = rhs.
 
@@ -630,6 +649,15 @@ def _solve_consistent(K, rhs):
     n = len(rhs)
     if n == 0:
         return []
+    if n > 8:  # here numpy's LAPACK call beats Python elimination despite its ~20 us overhead
+        Ka, ra = np.array(K), np.array(rhs)
+        try:
+            y = np.linalg.solve(Ka, ra)
+            if np.all(np.isfinite(y)) and np.max(np.abs(Ka @ y - ra)) <= 1e-10 * (1.0 + np.max(np.abs(ra))):
+                return y.tolist()
+        except np.linalg.LinAlgError:
+            pass
+        return np.linalg.lstsq(Ka, ra, rcond=None)[0].tolist()  # singular: the minimum-norm solution
     M = [row[:] + [rhs[i]] for i, row in enumerate(K)]
     scale = max(max(abs(v) for v in row) for row in M) or 1.0
     tiny = 1e-12 * scale
