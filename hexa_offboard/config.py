@@ -183,7 +183,7 @@ def _optional_id(sec: Section, name: str, default=None):
     value = sec.raw(name, default)
     if value is None:
         return None
-    return sec.integer(name, ge=1, le=255)
+    return sec.integer(name, default, ge=1, le=255)
 
 
 def _link(s: Section) -> LinkConfig:

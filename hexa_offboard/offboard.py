@@ -119,6 +119,8 @@ class LockstepClock:
             self._event.set()
 
     def _caught_up(self) -> bool:
+        if self._t0 == -math.inf:  # no telemetry yet: wait for the first answer
+            return False
         return self._stamp >= self._t0 + (self._n - 1.5) * self.step
 
     async def wait_until(self, deadline: float) -> None:

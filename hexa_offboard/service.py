@@ -240,7 +240,7 @@ class ServiceMachine:
         elif mode in (Mode.LANDING, Mode.FAILSAFE):
             limit = cfg.telemetry_lost_s if cfg.on_telemetry_loss == "descend" else cfg.telemetry_timeout_s
             if stale_for > limit:
-                self._go(now, Mode.STALE_TELEMETRY, f"no usable state for {stale_for:.2f} s while descending: stopped streaming")
+                self._go(now, Mode.STALE_TELEMETRY, f"no telemetry for {stale_for:.2f} s while descending: stopped streaming")
             elif landing_complete:
                 if cfg.disarm_when_done:
                     d.requests.append(("disarm",))
@@ -277,14 +277,14 @@ class ServiceMachine:
 
     def _lost_telemetry(self, now, stale_for):
         if self.cfg.on_telemetry_loss == "descend":
-            self._go(now, Mode.FAILSAFE, f"no usable state for {stale_for:.2f} s: controlled descent while telemetry allows")
+            self._go(now, Mode.FAILSAFE, f"no telemetry for {stale_for:.2f} s: controlled descent while telemetry allows")
         else:
-            self._go(now, Mode.STALE_TELEMETRY, f"no usable state for {stale_for:.2f} s: stopped streaming (the flight controller's failsafe takes over)")
+            self._go(now, Mode.STALE_TELEMETRY, f"no telemetry for {stale_for:.2f} s: stopped streaming (the flight controller's failsafe takes over)")
 
     def _handshake(self, now, d, stale_for, fresh):
         cfg = self.cfg
         if stale_for > cfg.telemetry_timeout_s:
-            self._go(now, Mode.WAIT_FC, f"no usable state for {stale_for:.2f} s before take-off: waiting again")
+            self._go(now, Mode.WAIT_FC, f"no telemetry for {stale_for:.2f} s before take-off: waiting again")
             return
         if self._armed and self._offboard and fresh:  # the mission is planned from this state
             self._go(now, Mode.ACTIVE, "armed and in OFFBOARD: flying the mission")

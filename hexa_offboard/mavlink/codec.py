@@ -104,9 +104,13 @@ class Heartbeat:
     def mode_name(self) -> str:
         if self.autopilot == mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA:
             return f"custom mode {self.custom_mode}"
-        main = (self.custom_mode >> 16) & 0xFF
+        main, sub = (self.custom_mode >> 16) & 0xFF, (self.custom_mode >> 24) & 0xFF
         names = {1: "MANUAL", 2: "ALTCTL", 3: "POSCTL", 4: "AUTO", 5: "ACRO", 6: "OFFBOARD", 7: "STABILIZED", 8: "RATTITUDE"}
-        return names.get(main, f"main mode {main}")
+        name = names.get(main, f"main mode {main}")
+        if main == 4:
+            subs = {1: "READY", 2: "TAKEOFF", 3: "LOITER", 4: "MISSION", 5: "RTL", 6: "LAND", 8: "FOLLOW_TARGET", 9: "PRECLAND"}
+            name += "." + subs.get(sub, str(sub))
+        return name
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,338 @@
+"""The service against the loopback simulator: real UDP on 127.0.0.1, free ports, lockstep time.
+
+In lockstep the simulator advances one step per datagram the service sends and the service runs
+on that clock (offboard.LockstepClock), so these flights are the same on any machine at any load;
+every time below is simulated time.
+"""
+
+import asyncio
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+
+import numpy as np
+import pytest
+import yaml
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink2
+
+from hexa_offboard.config import load_deployment
+from hexa_offboard.flightlog import flight_metrics, read_flight_log
+from hexa_offboard.offboard import LockstepClock, OffboardService
+from hexa_offboard.service import FLYING, Mode
+from sim import SimulatorThread
+from sim.client import MavClient, loopback_config
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+AIRFRAME = os.path.join(ROOT, "config", "airframes", "tilted_hex_1p5kg.yaml")
+STEP = 0.004  # simulator lockstep step = control period at 250 Hz
+PX4_AUTO, PX4_AUTO_LOITER = 4, 3
+
+
+def deployment_dict(connection, **sections):
+    d = {
+        "airframe": AIRFRAME,
+        "link": {"connection": connection, "fc_timeout_s": 5.0},
+        "telemetry": {"rate_hz": 250},
+        "control": {"rate_hz": 250, "gains": {"kp1": [2.0, 2.0, 2.0], "kp2": 13.5, "kd": [0.4, 0.4, 0.55, 9.0, 9.0, 9.0]}},
+        "handshake": {"auto_offboard": True, "auto_arm": True},
+        "mission": {
+            "takeoff": {"height_m": 1.0, "duration_s": 2.0},
+            "trajectory": {"type": "paper", "duration_s": 8.0, "ramp_s": 2.0, "radius_m": 0.5, "omega_rad_s": 0.8},
+            "land": {"speed_m_s": 0.6, "level_s": 1.0, "settle_s": 0.5},
+        },
+        "failsafe": {"telemetry_timeout_s": 0.5},
+        "logging": {"status_interval_s": 3600},
+    }
+    for name, value in sections.items():
+        d.setdefault(name, {}).update(value)
+    return d
+
+
+def write_deployment(tmp_path, data, name="deploy.yaml"):
+    path = tmp_path / name
+    path.write_text(yaml.safe_dump(data))
+    return str(path)
+
+
+def free_udp_port():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture
+def lockstep_sim():
+    with SimulatorThread(loopback_config(free_udp_port(), lockstep_step=STEP)) as handle:
+        yield handle
+
+
+def fly(tmp_path, data, scenario=None, clock=None):
+    """Run the service to its end in this process; `scenario(service)` runs beside it."""
+    dep = load_deployment(write_deployment(tmp_path, data))
+    lines = []
+    service = OffboardService(dep, log_dir=str(tmp_path / "logs"), out=lines.append, clock=clock or LockstepClock(STEP), install_signals=False)
+
+    async def main():
+        task = asyncio.create_task(service.run())
+        if scenario is not None:
+            helper = asyncio.create_task(scenario(service))
+        code = await asyncio.wait_for(task, 300)
+        if scenario is not None:
+            helper.cancel()
+        return code
+
+    code = asyncio.run(main())
+    return service, code, lines
+
+
+async def wait_for(predicate, poll=0.002):
+    while not predicate():
+        await asyncio.sleep(poll)
+
+
+def read_tlog(path):
+    log = mavutil.mavlink_connection(path)
+    out = []
+    while (m := log.recv_match()) is not None:
+        out.append(m)
+    return out
+
+
+def ours(msgs):
+    return [m for m in msgs if m.get_srcComponent() == 191]
+
+
+# ---------------------------------------------------------------------------- the mission
+
+
+def test_whole_mission_handshake_order_tracking_and_landing(tmp_path, lockstep_sim):
+    port = lockstep_sim.addresses["companion"][1]
+    service, code, _ = fly(tmp_path, deployment_dict(f"udpout:127.0.0.1:{port}"))
+    s = service.summary_data
+    assert code == 0 and s["final_mode"] == "DONE", s["reason"]
+    assert [tr.new for tr in service.machine.transitions] == [Mode.READY, Mode.OFFBOARD, Mode.ARMING, Mode.ACTIVE, Mode.LANDING, Mode.DONE]
+
+    # The handshake on the wire: setpoints first, for a second, then OFFBOARD, then ARM.
+    msgs = ours(read_tlog(os.path.join(service.run_dir, "flight.tlog")))
+    kinds = [m.get_type() if m.get_type() != "COMMAND_LONG" else m.command for m in msgs]
+    first_sp = kinds.index("SET_ACTUATOR_CONTROL_TARGET")
+    first_mode = kinds.index(mavlink2.MAV_CMD_DO_SET_MODE)
+    first_arm = kinds.index(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM)
+    assert first_sp < first_mode < first_arm
+    assert kinds[:first_mode].count("SET_ACTUATOR_CONTROL_TARGET") >= 1.0 / STEP - 5  # ~1 s at 250 Hz
+    assert kinds[:first_sp].count(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL) >= 1  # rates asked first
+    idle = [m for m in msgs[:first_arm] if m.get_type() == "SET_ACTUATOR_CONTROL_TARGET"]
+    assert all(max(abs(c) for c in m.controls) == 0.0 for m in idle)  # idle until armed and OFFBOARD
+
+    # Tracking after convergence (take-off over, descent not begun): centimetres and degrees.
+    log = read_flight_log(os.path.join(service.run_dir, "flight.csv"))
+    m = flight_metrics(log)
+    assert m["tracked_ticks"] > 7.0 / STEP
+    assert m["position_rms_m"] < 0.05 and m["max_position_error_m"] < 0.15
+    assert m["attitude_rms_deg"] < 2.0 and m["saturated_fraction"] == 0.0
+    # the paper's attitude reference really tumbles the vehicle (up to 2 |a| = 4.9 rad/s)
+    omega = np.linalg.norm(np.stack([log[f"omega_{a}_rad_s"] for a in "xyz"]), axis=0)
+    assert np.nanmax(omega) > 3.0
+
+    # The flight log: one row per tick, no command from a stale state.
+    assert len(log["t_s"]) == service.ticks
+    sent_track = (log["sent"] > 0) & np.isin(log["mode"], [int(x) for x in FLYING])
+    assert np.all(log["state_age_us"][sent_track] <= 0.05e6)
+
+    # The simulator's truth: on the ground below where the trajectory ended, disarmed, and
+    # where the service's telemetry said it was.
+    truth = lockstep_sim.snapshot()
+    assert truth.landed and not truth.armed
+    last = np.array([log[f"p_{a}_m"][-1] for a in "ned"])
+    np.testing.assert_allclose(truth.position, last, atol=0.01)
+    landing_point = service.mission.reference_flat(service.clock.now())[9:12]
+    np.testing.assert_allclose(truth.position[:2], landing_point[:2], atol=0.05)
+    assert abs(truth.position[2]) < 0.02
+
+
+# ---------------------------------------------------------------------------- takeover
+
+
+def test_pilot_takeover_stops_commanding(tmp_path, lockstep_sim):
+    port = lockstep_sim.addresses["companion"][1]
+    gcs = MavClient()
+    gcs.connect(lockstep_sim.addresses["gcs"])
+    state = {}
+
+    async def pilot(service):
+        await wait_for(lambda: service.machine is not None and service.machine.mode == Mode.ACTIVE)
+        t_active = service.clock.now()
+        await wait_for(lambda: service.clock.now() > t_active + 3.0)
+        state["sent_before"] = service.commands_sent
+        # the pilot presses "Hold" on the ground station: AUTO.LOITER, over the GCS link
+        gcs.command_long(mavlink2.MAV_CMD_DO_SET_MODE, mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, PX4_AUTO, PX4_AUTO_LOITER)
+
+    service, code, _ = fly(tmp_path, deployment_dict(f"udpout:127.0.0.1:{port}"), pilot)
+    gcs.close()
+    assert service.machine.mode == Mode.PILOT_TAKEOVER and code == 0
+    assert "AUTO.LOITER" in service.machine.reason
+    msgs = read_tlog(os.path.join(service.run_dir, "flight.tlog"))
+    fc_modes = [(k, (m.custom_mode >> 16) & 0xFF) for k, m in enumerate(msgs) if m.get_type() == "HEARTBEAT" and m.get_srcComponent() == 1]
+    last_offboard = max(k for k, mode in fc_modes if mode == 6)
+    k_hb = next(k for k, mode in fc_modes if k > last_offboard)  # the first heartbeat out of OFFBOARD
+    assert fc_modes[[k for k, _ in fc_modes].index(k_hb)][1] == PX4_AUTO
+    after = [m for m in ours(msgs[k_hb:]) if m.get_type() != "HEARTBEAT"]
+    assert after == []  # not one command after the heartbeat that showed the pilot in charge
+    assert lockstep_sim.snapshot().mode == "AUTO.LOITER"
+    assert service.commands_sent >= state["sent_before"]
+
+
+# ---------------------------------------------------------------------------- telemetry loss
+
+
+class DropoutProxy(asyncio.DatagramProtocol):
+    """Service <-> proxy <-> simulator; `blocked` drops the simulator -> service direction."""
+
+    def __init__(self, sim_addr):
+        self.sim_addr = sim_addr
+        self.client = None
+        self.blocked = False
+        self.dropped = 0
+        self.transport = None
+        self.upstream = None
+
+    async def start(self):
+        loop = asyncio.get_running_loop()
+        self.transport, _ = await loop.create_datagram_endpoint(lambda: self, local_addr=("127.0.0.1", 0))
+        outer = self
+
+        class Up(asyncio.DatagramProtocol):
+            def datagram_received(self, data, addr):
+                if outer.blocked:
+                    outer.dropped += 1
+                elif outer.client is not None:
+                    outer.transport.sendto(data, outer.client)
+
+        self.upstream, _ = await loop.create_datagram_endpoint(Up, remote_addr=self.sim_addr)
+        return self.transport.get_extra_info("sockname")[1]
+
+    def datagram_received(self, data, addr):
+        self.client = addr
+        self.upstream.sendto(data)
+
+
+def test_telemetry_dropouts_pause_then_stop_commanding(tmp_path, lockstep_sim):
+    proxy = DropoutProxy(lockstep_sim.addresses["companion"])
+    marks = {}
+
+    async def outages(service):
+        clock = service.clock
+        await wait_for(lambda: service.machine is not None and service.machine.mode == Mode.ACTIVE)
+        t = clock.now()
+        await wait_for(lambda: clock.now() > t + 3.0)
+        proxy.blocked, marks["short"] = True, clock.now()  # 0.3 s: shorter than the timeout
+        await wait_for(lambda: clock.now() > marks["short"] + 0.3)
+        proxy.blocked = False
+        marks["short_end"] = clock.now()
+        await wait_for(lambda: clock.now() > marks["short_end"] + 1.0)
+        marks["mode_before_long"] = service.machine.mode
+        proxy.blocked, marks["long"] = True, clock.now()  # for good
+
+    async def main():
+        port = await proxy.start()  # the proxy lives in the service's event loop
+        data = deployment_dict(f"udpout:127.0.0.1:{port}", failsafe={"telemetry_timeout_s": 0.5, "on_telemetry_loss": "stop"})
+        dep = load_deployment(write_deployment(tmp_path, data))
+        service = OffboardService(dep, log_dir=str(tmp_path / "logs"), out=lambda s: None, clock=LockstepClock(STEP), install_signals=False)
+        helper = asyncio.create_task(outages(service))
+        code = await asyncio.wait_for(service.run(), 300)
+        helper.cancel()
+        return service, code
+
+    service, code = asyncio.run(main())
+    assert marks["mode_before_long"] == Mode.ACTIVE  # the short dropout was ridden out
+    assert service.machine.mode == Mode.STALE_TELEMETRY and code == 1
+    t_exit = service.machine.transitions[-1].time
+    assert 0.5 <= t_exit - marks["long"] <= 0.5 + 3 * STEP
+    log = read_flight_log(os.path.join(service.run_dir, "flight.csv"))
+    t = log["t_s"] + service.t0  # back to the service clock
+    flying = np.isin(log["mode"], [int(x) for x in FLYING])
+    sent = log["sent"] > 0
+    assert np.all(log["state_age_us"][sent & flying] <= 0.05e6)  # never from a stale state
+    gap = (t > marks["short"] + 0.05 + 2 * STEP) & (t < marks["short_end"])
+    assert gap.any() and not np.any(sent[gap])  # commands paused during the short dropout
+    resumed = (t > marks["short_end"] + 0.1) & (t < marks["long"])
+    assert np.all(sent[resumed])  # and resumed after it
+    assert proxy.dropped > 0
+
+
+# ---------------------------------------------------------------------------- silent FC
+
+
+def test_flight_controller_that_never_answers(tmp_path):
+    silent = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    silent.bind(("127.0.0.1", 0))
+    silent.setblocking(False)
+    data = deployment_dict(f"udpout:127.0.0.1:{silent.getsockname()[1]}", link={"fc_timeout_s": 1.0})
+    from hexa_offboard.offboard import RealClock
+
+    service, code, lines = fly(tmp_path, data, clock=RealClock())
+    assert service.machine.mode == Mode.FC_LOST and code == 1
+    rx = new_parser()
+    got = []
+    while True:
+        try:
+            got += rx.parse_buffer(silent.recv(4096)) or []
+        except BlockingIOError:
+            break
+    silent.close()
+    assert got and {m.get_type() for m in got} == {"HEARTBEAT"}  # never a command to nobody
+    assert all(m.type == mavlink2.MAV_TYPE_ONBOARD_CONTROLLER and m.get_srcComponent() == 191 for m in got)
+    summary = json.load(open(os.path.join(service.run_dir, "summary.json")))
+    assert summary["final_mode"] == "FC_LOST" and summary["commands_sent"] == 0
+    assert any("no heartbeat" in line for line in lines)
+
+
+def new_parser():
+    mav = mavlink2.MAVLink(None)
+    mav.robust_parsing = True
+    return mav
+
+
+# ---------------------------------------------------------------------------- SIGTERM
+
+
+def test_sigterm_of_the_run_process_lands_and_shuts_down_cleanly(tmp_path):
+    data = deployment_dict("udpout:127.0.0.1:9", mission={"takeoff": {"height_m": 0.6, "duration_s": 1.5}, "trajectory": {"type": "hover", "duration_s": 30.0}})
+    data["simulator"] = {"links": {"companion": {"bind": "127.0.0.1:0"}, "gcs": {"bind": "127.0.0.1:0"}}, "pacing": {"mode": "lockstep", "lockstep_step": STEP}}
+    path = write_deployment(tmp_path, data)
+    env = dict(os.environ, PYTHONPATH=ROOT + os.pathsep + os.environ.get("PYTHONPATH", ""), PYTHONUNBUFFERED="1")
+    sim = subprocess.Popen([sys.executable, "-m", "sim", "--config", path, "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env)
+    try:
+        banner = sim.stdout.readline()
+        port = int(banner.split("companion 127.0.0.1:")[1].split()[0])
+        run = subprocess.Popen(
+            [sys.executable, "-m", "hexa_offboard", "run", "--config", path, "--connection", f"udpout:127.0.0.1:{port}", "--lockstep", "--log-dir", str(tmp_path / "logs")],
+            stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env,
+        )  # fmt: skip
+        out = []
+        for line in run.stdout:
+            out.append(line)
+            if "-> ACTIVE" in line:
+                break
+        time.sleep(1.0)  # flying (lockstep: a few simulated seconds)
+        run.send_signal(signal.SIGTERM)
+        rest, _ = run.communicate(timeout=120)
+        out.append(rest)
+    finally:
+        sim.send_signal(signal.SIGINT)
+        sim.communicate(timeout=30)
+    text = "".join(out)
+    assert run.returncode == 0, text
+    assert "SIGTERM: landing before shutting down" in text and "LANDING -> DONE: landed" in text
+    assert "Traceback" not in text
+    (run_dir,) = [os.path.join(tmp_path, "logs", d) for d in os.listdir(tmp_path / "logs")]
+    summary = json.load(open(os.path.join(run_dir, "summary.json")))
+    assert summary["final_mode"] == "DONE" and [t["to"] for t in summary["transitions"]][-2:] == ["LANDING", "DONE"]
+    log = read_flight_log(os.path.join(run_dir, "flight.csv"))  # complete to the last row
+    assert len(log["t_s"]) == summary["ticks"] and log["mode"][-1] == Mode.DONE
+    assert read_tlog(os.path.join(run_dir, "flight.tlog"))
