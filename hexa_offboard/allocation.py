@@ -16,9 +16,16 @@ levels (docs/allocation.md):
   level 3  || thrusts ||^2                                       only when thrusts are not yet unique
 Without a priority force, level 1 is the torque and level 2 the force. Each level is
 minimised over the thrusts that keep every earlier level at its optimum (exact lexicographic
-optimality, not a large-weight approximation). Each level is a bounded least-squares problem with
-the earlier levels as equality constraints, solved by a primal active-set method: it stops only on
-a KKT certificate (every bound multiplier of the right sign), so a stop is a proven optimum.
+optimality, not a large-weight approximation).
+
+Solvers (docs/allocation.md), each stopping only on a proof of optimality:
+  reachable      generated straight-line M^-1 w and the box check (~1.5 us of Python)
+  saturated      level 1 reachable: level 2 is a Euclidean projection in N - 3 dimensions, by
+                 the dual method of Goldfarb-Idnani (_project3 / _project)
+  torque out     projection onto the torque zonotope, then level 2 over the face's free thrusts
+  of reach
+  general        primal active-set bounded least squares per level, earlier levels as equality
+                 constraints, KKT-certified (_bounded_ls): > 6 rotors, torque-lift trade-offs
 """
 
 from __future__ import annotations
@@ -40,6 +47,7 @@ _ZERO6.flags.writeable = False  # shared by every exact result: nothing left una
 
 
 class AllocationResult(NamedTuple):
+    """An exact result shares one read-only zero `unallocated` and all-False `saturated` array."""
     thrusts: np.ndarray  # (N,) N, inside [thrust_min, thrust_max]; 0 for a failed rotor
     allocated: np.ndarray  # (6,) M @ thrusts
     unallocated: np.ndarray  # (6,) requested - allocated
@@ -151,7 +159,7 @@ class Allocator:
         self._need_min_norm = act.size > rank
         # Orthonormal basis of range(Ma): "same wrench" as an equality with independent rows.
         if act.size:
-            U_, s_, _ = np.linalg.svd(Ma, full_matrices=False)
+            U_ = np.linalg.svd(Ma, full_matrices=False)[0]
             self._range_rows = (U_[:, :rank].T @ Ma) if rank else np.zeros((0, act.size))
         else:
             self._range_rows = np.zeros((0, 0))
@@ -871,9 +879,10 @@ def _solve_small(G, h):
     """Gaussian elimination with partial pivoting for the tiny Gram systems; None if singular."""
     n = len(h)
     A = [row[:] + [h[i]] for i, row in enumerate(G)]
+    tiny = 1e-13 * max((abs(v) for row in G for v in row), default=0.0)
     for col in range(n):
         piv = max(range(col, n), key=lambda r: abs(A[r][col]))
-        if abs(A[piv][col]) < 1e-14:
+        if abs(A[piv][col]) <= tiny:
             return None
         A[col], A[piv] = A[piv], A[col]
         pv = A[col][col]
