@@ -32,6 +32,7 @@ from __future__ import annotations
 
 import itertools
 import math
+from operator import mul
 from typing import NamedTuple
 
 import numpy as np
@@ -260,10 +261,11 @@ class Allocator:
             return self._nonfinite_result(w)
         if priority_force is not None:
             priority_force = np.asarray(priority_force, dtype=float)
-            if priority_force.shape != (3,) or not np.all(np.isfinite(priority_force)):
+            pl = priority_force.tolist()
+            if priority_force.shape != (3,) or not all(map(math.isfinite, pl)):
                 priority_force = None
             else:
-                big = float(np.max(np.abs(priority_force)))
+                big = max(map(abs, pl))
                 if big > MAX_REQUEST_NORM:  # keep its norm finite; only its direction and g matter
                     priority_force = priority_force * (MAX_REQUEST_NORM / big)
         if (self._fast_qp or self._fast_none) and max(map(abs, wl)) <= MAX_REQUEST_NORM:
@@ -734,8 +736,8 @@ def _project(c, rows, rhs, max_iter: int = 60):
     u: list[float] = []
     for _ in range(max_iter):
         worst, p = -tol, -1
-        for j, a in enumerate(rows):
-            s = sum(a[k] * z[k] for k in range(d)) - rhs[j]
+        for j, (a, b) in enumerate(zip(rows, rhs)):
+            s = sum(map(mul, a, z)) - b
             if s < worst:
                 worst, p = s, j
         if p < 0:
@@ -746,11 +748,13 @@ def _project(c, rows, rhs, max_iter: int = 60):
             q = len(active)
             if q:
                 A = [rows[i] for i in active]
-                G = [[sum(ai[k] * aj[k] for k in range(d)) for aj in A] for ai in A]
-                r = _solve_small(G, [sum(ai[k] * a_p[k] for k in range(d)) for ai in A])
+                G = [[sum(map(mul, ai, aj)) for aj in A] for ai in A]
+                r = _solve_small(G, [sum(map(mul, ai, a_p)) for ai in A])
                 if r is None:
                     return None
-                dz = [a_p[k] - sum(r[i] * A[i][k] for i in range(q)) for k in range(d)]
+                dz = list(a_p)
+                for ri, ai in zip(r, A):
+                    dz = [v - ri * w for v, w in zip(dz, ai)]
             else:
                 r = []
                 dz = list(a_p)
@@ -758,12 +762,12 @@ def _project(c, rows, rhs, max_iter: int = 60):
             for i in range(q):
                 if r[i] > 1e-14 and u[i] / r[i] < t_dual:
                     t_dual, blk = u[i] / r[i], i
-            curv = sum(dz[k] * a_p[k] for k in range(d))
-            viol = sum(a_p[k] * z[k] for k in range(d)) - rhs[p]
-            if curv > 1e-12 * sum(v * v for v in a_p):
+            curv = sum(map(mul, dz, a_p))
+            viol = sum(map(mul, a_p, z)) - rhs[p]
+            if curv > 1e-12 * sum(map(mul, a_p, a_p)):
                 t_primal = max(-viol / curv, 0.0)
                 t = min(t_primal, t_dual)
-                z = [z[k] + t * dz[k] for k in range(d)]
+                z = [v + t * w for v, w in zip(z, dz)]
                 u = [u[i] - t * r[i] for i in range(q)]
                 u_p += t
                 if t_primal <= t_dual:
