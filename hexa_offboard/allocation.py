@@ -825,10 +825,22 @@ def _project3(c, rows, rhs, max_iter: int = 60, active_out=None):
                 d0, d1, d2 = n0, n1, n2
             else:
                 A = [rows[i] for i in active]
-                G = [[ai[0] * aj[0] + ai[1] * aj[1] + ai[2] * aj[2] for aj in A] for ai in A]
-                r = _solve_small(G, [ai[0] * n0 + ai[1] * n1 + ai[2] * n2 for ai in A])
-                if r is None:
-                    return None
+                h = [ai[0] * n0 + ai[1] * n1 + ai[2] * n2 for ai in A]
+                if q == 1:  # Gram systems of one or two active normals in closed form
+                    a0, a1, a2 = A[0]
+                    r = [h[0] / (a0 * a0 + a1 * a1 + a2 * a2)]
+                elif q == 2:
+                    (a0, a1, a2), (b0, b1, b2) = A
+                    gaa, gbb, gab = a0 * a0 + a1 * a1 + a2 * a2, b0 * b0 + b1 * b1 + b2 * b2, a0 * b0 + a1 * b1 + a2 * b2
+                    det = gaa * gbb - gab * gab
+                    if det <= 1e-13 * gaa * gbb:
+                        return None
+                    r = [(h[0] * gbb - h[1] * gab) / det, (gaa * h[1] - gab * h[0]) / det]
+                else:
+                    G = [[ai[0] * aj[0] + ai[1] * aj[1] + ai[2] * aj[2] for aj in A] for ai in A]
+                    r = _solve_small(G, h)
+                    if r is None:
+                        return None
                 d0, d1, d2 = n0, n1, n2
                 for ri, ai in zip(r, A):
                     d0 -= ri * ai[0]
