@@ -444,7 +444,7 @@ class OffboardService:
         row[20:24] = rot_to_quat(np.array(r[:9]).reshape(3, 3)).tolist()
         row[24:28] = (pos_err, att_err, phi_rot, phi_trans)
         row[28:34] = list(w)
-        row[34] = float(np.linalg.norm(res.unallocated))
+        row[34] = math.hypot(*res.unallocated.tolist())
         row[35] = nsat
         row[36 : 36 + self.n] = res.thrusts.tolist()
         row[self._cmd0 : self._cmd0 + self.n] = cmds

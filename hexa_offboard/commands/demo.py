@@ -38,6 +38,7 @@ Exit codes: 0 the mission was flown and landed, 1 it was not, 2 bad configuratio
 examples:
   hexa-offboard demo
   hexa-offboard demo --duration 30 --json
+  hexa-offboard demo --rate 500
   hexa-offboard demo --lockstep --log-dir /tmp/demo
 """
 
@@ -52,6 +53,7 @@ def add_arguments(p) -> None:
     p.add_argument("--duration", type=float, metavar="S", help="seconds of trajectory (overrides mission.trajectory.duration_s)")
     p.add_argument("--json", action="store_true", help="print the result as JSON (status to stderr)")
     p.add_argument("--log-dir", metavar="DIR", help="where the demo folder goes (default: the YAML's logging.dir)")
+    p.add_argument("--rate", type=float, metavar="HZ", help="control rate (overrides control.rate_hz; the service must hold 500)")
     p.add_argument("--lockstep", action="store_true", help="run on the simulator's clock instead of real time")
     p.add_argument("--no-plots", action="store_true", help="do not draw the figures")
 
@@ -124,6 +126,8 @@ def _prepare(args):
     if args.duration is not None:
         traj = data.setdefault("mission", {}).setdefault("trajectory", {})
         traj["duration_s"] = args.duration
+    if args.rate is not None:
+        data.setdefault("control", {})["rate_hz"] = args.rate
     base = args.log_dir or dep.logging.dir
     folder = os.path.join(base, time.strftime("demo-%Y%m%d-%H%M%S"))
     k = 1
