@@ -161,3 +161,34 @@ def test_property_any_thrust_or_command_is_safe(values):
     assert np.all(np.isfinite(u)) and np.all(np.abs(u) <= 1.0)
     t = _MAP.command_to_thrust(values)
     assert np.all(np.isfinite(t)) and np.all(t >= -12.0) and np.all(t <= 12.0)
+
+
+_G = np.array([0.0, 0.0, 9.81])
+_AF = load_airframe(REAL)
+
+
+def _controller():
+    from hexa_offboard.control import Gains, GeometricController
+
+    return GeometricController(Gains(2.0, 6.0, np.diag([0.3, 0.3, 0.3, 4.0, 4.0, 4.0])), _AF.mass, _AF.inertia, _G)
+
+
+_CTRL = _controller()
+
+
+@settings(max_examples=200, deadline=None)
+@given(state=st.lists(_ANY, min_size=18, max_size=18), ref_pos=st.lists(_ANY, min_size=3, max_size=3))
+def test_property_any_state_through_controller_allocator_and_motors(state, ref_pos):
+    """Garbage states (not rotations, huge, NaN) through the whole output chain: commands stay safe."""
+    from hexa_offboard.trajectory import Hover
+
+    pose = np.eye(4)
+    pose[:3, 3] = ref_pos
+    with np.errstate(all="ignore"):
+        wrench = np.array(_CTRL.evaluate_flat(tuple(state), Hover(pose).sample_flat(0.0))[0], dtype=float)
+        R = np.array(state[:9]).reshape(3, 3)
+        priority = _AF.mass * R.T @ -_G
+    res = _ALLOC.allocate(wrench, priority_force=priority)
+    assert np.all(np.isfinite(res.thrusts))
+    u = _MAP.thrust_to_command(res.thrusts)
+    assert np.all(np.isfinite(u)) and np.all(np.abs(u) <= 1.0)
