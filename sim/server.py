@@ -209,13 +209,14 @@ class Simulator:
         if self.config.signing.enabled:
             self.core.signing.advance_clock(time.time())
         self.core.advance(until)
+        # Snapshot before sending: whoever reads a reply must find the state that produced it.
+        self.latest = self._snapshot()
         self._flush()
         t1 = time.perf_counter()
         self._busy += t1 - t0
         if t1 - self._busy_since >= 1.0:
             self.core.load = self._busy / (t1 - self._busy_since)
             self._busy, self._busy_since = 0.0, t1
-        self.latest = self._snapshot()
 
     def _on_datagram(self, link: str, data: bytes, addr) -> None:
         if not self.lockstep:
@@ -224,8 +225,8 @@ class Simulator:
         if self.lockstep and link == self.config.lockstep_link:
             self._advance(self.core.time + self.config.lockstep_step)
         else:
-            self._flush()
             self.latest = self._snapshot()
+            self._flush()
 
     def _flush(self) -> None:
         for link, addr, data in self.core.take_outgoing():
