@@ -233,15 +233,16 @@ def generate_key_file(path: str, overwrite: bool = False) -> SecretKey:
 def signing_from_section(sec: Section, base_dir: str | None = None, environ=None) -> SigningConfig:
     """Read a `signing:` section: enabled, key_file | key_env, allow_unsigned, link_id.
 
-    A relative key_file is relative to `base_dir` (the YAML file's folder; default: the folder of
+    `enabled` defaults to whether a key is given (a key nobody uses would be a silent mistake);
+    `enabled: false` switches signing off while keeping the key settings. A relative key_file is relative to `base_dir` (the YAML file's folder; default: the folder of
     sec.source if that is a file, else the working directory). `~` is expanded. The key is read
     only when enabled. Errors are ConfigErrors naming the key (never its value).
     """
-    enabled = sec.boolean("enabled", False)
     key_file = sec.raw("key_file", None)
     key_file = None if key_file is None else sec.string("key_file")
     key_env = sec.raw("key_env", None)
     key_env = None if key_env is None else sec.string("key_env")
+    enabled = sec.boolean("enabled", key_file is not None or key_env is not None)
     allow_unsigned = sec.boolean("allow_unsigned", False)
     link_id = sec.integer("link_id", 0, ge=0, le=255)
     sec.finish()

@@ -201,6 +201,13 @@ def test_key_from_hex_or_base64_file_or_environment(tmp_path):
     assert not signing_from_section(section({})).enabled
 
 
+def test_a_key_enables_signing_unless_switched_off_explicitly():
+    env = {"K": KEY.hex()}
+    assert signing_from_section(section({"key_env": "K"}), environ=env).enabled
+    off = signing_from_section(section({"enabled": False, "key_env": "UNSET"}), environ={})  # not read
+    assert not off.enabled and off.key is None
+
+
 @pytest.mark.parametrize(
     "data, env, key, words",
     [
