@@ -36,6 +36,7 @@ class LinkConfig:
     fc_component_id: int
     fc_timeout_s: float
     heartbeat_timeout_s: float
+    signing: object = None  # hexa_offboard.signing.SigningConfig (off unless link.signing.enabled)
 
 
 @dataclass(frozen=True)
@@ -153,7 +154,7 @@ def load_deployment(path) -> Deployment:
     except AirframeError as exc:
         where = f"{exc.source}: " if exc.source and exc.source != path else ""
         raise AirframeError(where + exc.reason, source=path, key="airframe") from None
-    link = _link(top.section("link"))
+    link = _link(top.section("link"), base_dir)
     telemetry = _telemetry(top.section("telemetry", {}))
     control = _control(top.section("control"), airframe)
     handshake = _handshake(top.section("handshake", {}))
@@ -186,7 +187,9 @@ def _optional_id(sec: Section, name: str, default=None):
     return sec.integer(name, default, ge=1, le=255)
 
 
-def _link(s: Section) -> LinkConfig:
+def _link(s: Section, base_dir: str) -> LinkConfig:
+    from hexa_offboard.signing import signing_from_section
+
     endpoint = parse_connection(s.raw("connection"), source=s.source, key=s.key("connection"))
     cfg = LinkConfig(
         endpoint=endpoint,
@@ -196,6 +199,7 @@ def _link(s: Section) -> LinkConfig:
         fc_component_id=s.integer("fc_component_id", 1, ge=1, le=255),
         fc_timeout_s=s.number("fc_timeout_s", 10.0, gt=0.0, le=3600.0),
         heartbeat_timeout_s=s.number("heartbeat_timeout_s", 3.0, ge=1.5, le=60.0),
+        signing=signing_from_section(s.section("signing", {}), base_dir),
     )
     s.finish()
     return cfg

@@ -36,6 +36,7 @@ from hexa_offboard.mission import Mission
 from hexa_offboard.motors import MotorMap
 from hexa_offboard.se3 import rot_to_quat
 from hexa_offboard.service import FLYING, Mode, ServiceMachine
+from hexa_offboard.signing import SigningConfig, apply_signing
 from hexa_offboard.stats import Histogram
 
 COARSE_MARGIN_S = 0.0012
@@ -163,6 +164,7 @@ class OffboardService:
         self.mission = Mission(dep.mission)
         link = dep.link
         self.mav = new_mavlink(link.system_id, link.component_id)
+        self.signing = apply_signing(self.mav, link.signing or SigningConfig(), time.time())
         self.decoder = TelemetryDecoder(dep.telemetry.source, link.fc_system_id, link.fc_component_id, dep.telemetry.max_skew_s)
         a = dep.control.actuator
         self.encoder = Encoder(self.mav, a.target_system or link.fc_system_id or 0, a.target_component or link.fc_component_id, a.message, a.group, a.set_index)
@@ -311,6 +313,8 @@ class OffboardService:
         if ep.kind == "udpin" and local:
             where = f"listening on UDP {local[0]}:{local[1]}"
         self._event(self.t0, "info", f"link open: {where}; control at {self.dep.control.rate_hz:g} Hz; logs in {self.run_dir}")
+        if self.signing.enabled:
+            self._event(self.t0, "info", self.signing.cfg.describe())
         if self.install_signals:
             for sig in _SIGNALS:
                 loop.add_signal_handler(sig, self._on_signal, sig.name)
@@ -352,6 +356,7 @@ class OffboardService:
                     self.events.write(traceback.format_exc())
                 machine.fault(now, f"internal error: {exc!r}; stopped streaming")
             if now >= next_hb:
+                self.signing.advance_clock(time.time())
                 status = MAV_STATE_ACTIVE if machine.mode in FLYING else MAV_STATE_STANDBY
                 self._send(self.encoder.heartbeat(status))
                 next_hb += 1.0
@@ -502,6 +507,7 @@ class OffboardService:
             "fc_reboots": self.decoder.reboots,
             "estimator_resets": self.decoder.estimator_resets,
             "link": asdict(self.link.counters) if self.link is not None else {},
+            "signing": {"enabled": self.signing.enabled, **self.signing.counters.as_dict()},
             "motor_nonfinite": self.motors.nonfinite_count,
             "run_dir": self.run_dir,
         }

@@ -172,7 +172,13 @@ def test_simulate_command_with_allocation_reports_saturation(capsys, tmp_path):
     with open(paper) as fh:
         cfg = yaml.safe_load(fh)
     cfg["allocation"] = True
-    cfg["airframe"] = os.path.abspath(os.path.join(os.path.dirname(paper), cfg["airframe"]))
+    # The paper airframe's +-20 N rotors never saturate on this reference; at +-10 N (torque
+    # radius 9.5 N m against the 13.8 N m asked) some steps must.
+    with open(os.path.join(os.path.dirname(paper), cfg["airframe"])) as fh:
+        weak = yaml.safe_load(fh)
+    weak["geometry"]["thrust_max"], weak["geometry"]["thrust_min"] = 10.0, -10.0
+    (tmp_path / "weak.yaml").write_text(yaml.safe_dump(weak))
+    cfg["airframe"] = str(tmp_path / "weak.yaml")
     path = tmp_path / "alloc.yaml"
     path.write_text(yaml.safe_dump(cfg))
     pytest.importorskip("matplotlib")

@@ -290,6 +290,48 @@ def test_telemetry_dropouts_pause_then_stop_commanding(tmp_path, lockstep_sim):
     assert proxy.dropped > 0
 
 
+# ---------------------------------------------------------------------------- signing
+
+
+def test_signed_link_keeps_an_unkeyed_impostor_out(tmp_path):
+    """MAVLink 2 signing on both ends, the service listening (udpin): a forged, unsigned
+    heartbeat 'from the flight controller' saying it left OFFBOARD must change nothing."""
+    from hexa_offboard.signing import generate_key_file
+
+    key = tmp_path / "link.key"
+    generate_key_file(str(key))
+    port = free_udp_port()
+    sim_cfg = loopback_config(port, lockstep_step=STEP, signing={"enabled": True, "key_file": str(key)})
+    impostor = MavClient(sysid=1, compid=1)  # claims to be the flight controller, has no key
+    impostor.connect(("127.0.0.1", port))
+    forged = {}
+
+    async def attack(service):
+        await wait_for(lambda: service.machine is not None and service.machine.mode == Mode.ACTIVE)
+        t = service.clock.now()
+        await wait_for(lambda: service.clock.now() > t + 1.0)
+        hb = impostor.mav.heartbeat_encode(mavlink2.MAV_TYPE_HEXAROTOR, mavlink2.MAV_AUTOPILOT_PX4, 129, 3 << 16, 4)
+        for _ in range(5):
+            impostor.send(hb)
+            await asyncio.sleep(0.01)
+        forged["sent"] = True
+
+    data = deployment_dict(
+        f"udpin:127.0.0.1:{port}",
+        link={"signing": {"enabled": True, "key_file": str(key)}},
+        mission={"takeoff": {"height_m": 0.8, "duration_s": 1.5}, "trajectory": {"type": "hover", "duration_s": 2.0}},
+    )
+    with SimulatorThread(sim_cfg):
+        service, code, _ = fly(tmp_path, data, attack)
+    impostor.close()
+    s = service.summary_data
+    assert forged.get("sent") and code == 0 and s["final_mode"] == "DONE", s["reason"]
+    assert s["signing"]["enabled"] and s["signing"]["unsigned_rejected"] >= 5
+    assert s["signing"]["signed_accepted"] > 1000
+    out = [m for m in read_tlog(os.path.join(service.run_dir, "flight.tlog")) if m.get_srcComponent() == 191]
+    assert out and all(m.get_signed() for m in out)  # everything we sent carried a signature
+
+
 # ---------------------------------------------------------------------------- silent FC
 
 

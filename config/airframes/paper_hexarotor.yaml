@@ -11,5 +11,5 @@ geometry:
   beta_deg: 0.0
   gamma: 0.0              # drag-to-thrust ratio (m); neglected as in the paper's design
   spin: [1, -1, 1, -1, 1, -1]
-  thrust_max: 10.0        # N per rotor (chosen), reversible
-  thrust_min: -10.0
+  thrust_max: 20.0        # N per rotor (chosen: the Section V reference needs up to 13.8 N m, T_min = 1.897 L thrust_max = 19 N m), reversible
+  thrust_min: -20.0

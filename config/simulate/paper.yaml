@@ -30,7 +30,7 @@ initial_state:           # (chosen) non-hovering: away from the reference, tilte
 impulses:                # the disturbance at t = 7 s (paper); size and axis (chosen): 0.5 N m s
   - time: 7.0            # about roll and about pitch, a kick of 1 rad/s on each axis (J = 0.5):
     angular: [0.5, 0.5, 0.0]   # plain on Fig. 7-8, and the torque at the kick (6.4 N m) stays inside
-    linear: [0.0, 0.0, 0.0]    # the airframe's 9.5 N m torque radius; N s, body frame
+    linear: [0.0, 0.0, 0.0]    # the airframe's 19 N m torque radius; N s, body frame
 
 simulation:
   dt: 0.001              # s: controller period and integration step (chosen: 1 kHz)

@@ -143,6 +143,7 @@ def gather(dep) -> tuple[dict, list[str]]:
             "actuator_message": a.message,
             "group": a.group,
             "set_index": a.set_index,
+            "signing": (link.signing.describe() if link.signing is not None else "signing off"),
             "telemetry": f"{dep.telemetry.source} at {dep.telemetry.rate_hz:g} Hz (max state age {dep.telemetry.max_state_age_s * 1e3:g} ms)",
         },
         "control_rate_hz": dep.control.rate_hz,
@@ -187,7 +188,7 @@ def _print(info: dict) -> None:
         f"loop frequencies ~ attitude {', '.join(f'{f:.2f}' for f in g['attitude_natural_hz'])} Hz, position {g['position_natural_hz']:.2f} Hz"
     )
     ln = info["link"]
-    print(f"link {ln['connection']} ({ln['meaning']}); us {ln['ours']}, flight controller {ln['flight_controller']}")
+    print(f"link {ln['connection']} ({ln['meaning']}); us {ln['ours']}, flight controller {ln['flight_controller']}; {ln['signing']}")
     print(f"actuators: {ln['actuator_message']} (group {ln['group']}, set {ln['set_index']}) at {info['control_rate_hz']:g} Hz; telemetry {ln['telemetry']}")
     h = info["handshake"]
     print(f"handshake: auto_offboard {'on' if h['auto_offboard'] else 'off'}, auto_arm {'on' if h['auto_arm'] else 'off'}, disarm when done {'on' if h['disarm_when_done'] else 'off'}")

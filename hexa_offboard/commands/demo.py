@@ -7,6 +7,7 @@ import math
 import os
 import queue
 import re
+import shutil
 import signal
 import subprocess
 import sys
@@ -139,7 +140,11 @@ def _prepare(args):
     with open(path, "w", encoding="utf-8") as fh:
         fh.write(f"# written by hexa-offboard demo from {os.path.abspath(args.config)}\n")
         yaml.safe_dump(data, fh, sort_keys=False)
-    dep = load_deployment(path)  # the overrides must be valid too (e.g. --duration vs ramp_s)
+    try:
+        dep = load_deployment(path)  # the overrides must be valid too (e.g. --duration vs ramp_s)
+    except ConfigError as exc:
+        shutil.rmtree(folder, ignore_errors=True)
+        raise ConfigError(f"{exc.reason} (with --duration/--rate applied to {args.config})", source="command line", key=exc.key) from None
     return dep, path, folder
 
 
