@@ -85,8 +85,8 @@ class LockstepClock:
     largest stamp - (n_at_receipt - 1) step seen (exact once a reply arrives with nothing in
     flight). A step with no telemetry due answers nothing: the wait gives up after
     REPLY_TIMEOUT_S of wall time. `pulse`: the service sends a heartbeat on a tick that sent
-    nothing else, because a silent service would stop the simulator's clock (and if the
-    simulator is gone, the pulses keep this clock running, so timeouts still happen).
+    nothing else, because a silent service would stop the simulator's clock; a tick that could
+    send nothing at all (no peer yet) still counts one step, so timeouts run without a simulator.
     """
 
     REPLY_TIMEOUT_S = 0.01
@@ -94,7 +94,8 @@ class LockstepClock:
 
     def __init__(self, step: float):
         self.step = step
-        self._n = 0  # datagrams sent
+        self._n = 0  # datagrams sent (plus ticks that could send nothing)
+        self._n_at_wait = -1
         self._t0 = -math.inf  # simulator time at our first datagram (lower bound)
         self._stamp = -math.inf  # latest telemetry stamp
         self._event = None
@@ -129,6 +130,9 @@ class LockstepClock:
 
         if self._event is None:
             self._event = asyncio.Event()
+        if self._n == self._n_at_wait:  # nothing sent last tick (no peer yet): time still passes
+            self._n += 1
+        self._n_at_wait = self._n
         if not self._caught_up():
             self._event.clear()
             try:

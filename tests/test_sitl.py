@@ -294,42 +294,50 @@ def test_telemetry_dropouts_pause_then_stop_commanding(tmp_path, lockstep_sim):
 
 
 def test_signed_link_keeps_an_unkeyed_impostor_out(tmp_path):
-    """MAVLink 2 signing on both ends, the service listening (udpin): a forged, unsigned
-    heartbeat 'from the flight controller' saying it left OFFBOARD must change nothing."""
+    """MAVLink 2 signing on both ends. An attacker on the path (the proxy) injects an unsigned
+    heartbeat 'from the flight controller' saying it left OFFBOARD: it must change nothing."""
     from hexa_offboard.signing import generate_key_file
 
     key = tmp_path / "link.key"
     generate_key_file(str(key))
-    port = free_udp_port()
-    sim_cfg = loopback_config(port, lockstep_step=STEP, signing={"enabled": True, "key_file": str(key)})
-    impostor = MavClient(sysid=1, compid=1)  # claims to be the flight controller, has no key
-    impostor.connect(("127.0.0.1", port))
-    forged = {}
+    signing = {"enabled": True, "key_file": str(key)}
+    forger = mavlink2.MAVLink(None, srcSystem=1, srcComponent=1)  # the FC's ids, but no key
+    forged = forger.heartbeat_encode(mavlink2.MAV_TYPE_HEXAROTOR, mavlink2.MAV_AUTOPILOT_PX4, 129, 3 << 16, 4).pack(forger)
+    marks = {}
 
-    async def attack(service):
+    async def attack(service, proxy):
         await wait_for(lambda: service.machine is not None and service.machine.mode == Mode.ACTIVE)
         t = service.clock.now()
         await wait_for(lambda: service.clock.now() > t + 1.0)
-        hb = impostor.mav.heartbeat_encode(mavlink2.MAV_TYPE_HEXAROTOR, mavlink2.MAV_AUTOPILOT_PX4, 129, 3 << 16, 4)
         for _ in range(5):
-            impostor.send(hb)
-            await asyncio.sleep(0.01)
-        forged["sent"] = True
+            proxy.transport.sendto(forged, proxy.client)
+            await asyncio.sleep(0.005)
+        marks["sent"] = True
 
-    data = deployment_dict(
-        f"udpin:127.0.0.1:{port}",
-        link={"signing": {"enabled": True, "key_file": str(key)}},
-        mission={"takeoff": {"height_m": 0.8, "duration_s": 1.5}, "trajectory": {"type": "hover", "duration_s": 2.0}},
-    )
-    with SimulatorThread(sim_cfg):
-        service, code, _ = fly(tmp_path, data, attack)
-    impostor.close()
+    with SimulatorThread(loopback_config(free_udp_port(), lockstep_step=STEP, signing=signing)) as sim:
+        proxy = DropoutProxy(sim.addresses["companion"])
+
+        async def main():
+            port = await proxy.start()
+            data = deployment_dict(
+                f"udpout:127.0.0.1:{port}",
+                link={"signing": signing},
+                mission={"takeoff": {"height_m": 0.8, "duration_s": 1.5}, "trajectory": {"type": "hover", "duration_s": 2.0}},
+            )
+            dep = load_deployment(write_deployment(tmp_path, data))
+            service = OffboardService(dep, log_dir=str(tmp_path / "logs"), out=lambda s: None, clock=LockstepClock(STEP), install_signals=False)
+            helper = asyncio.create_task(attack(service, proxy))
+            code = await asyncio.wait_for(service.run(), 300)
+            helper.cancel()
+            return service, code
+
+        service, code = asyncio.run(main())
     s = service.summary_data
-    assert forged.get("sent") and code == 0 and s["final_mode"] == "DONE", s["reason"]
+    assert marks.get("sent") and code == 0 and s["final_mode"] == "DONE", s["reason"]
     assert s["signing"]["enabled"] and s["signing"]["unsigned_rejected"] >= 5
     assert s["signing"]["signed_accepted"] > 1000
     out = [m for m in read_tlog(os.path.join(service.run_dir, "flight.tlog")) if m.get_srcComponent() == 191]
-    assert out and all(m.get_signed() for m in out)  # everything we sent carried a signature
+    assert out and all(m.get_msgbuf()[2] & 0x01 for m in out)  # every frame we sent is signed (incompat flag)
 
 
 # ---------------------------------------------------------------------------- silent FC
