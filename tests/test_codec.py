@@ -384,3 +384,25 @@ def test_serial_link_on_a_pty_carries_mavlink():
         return msgs[0].time_boot_ms, b"".join(got)
 
     assert asyncio.run(asyncio.wait_for(main(), 10)) == (4242, b"out")
+
+
+finite_or_not = st.one_of(st.floats(allow_nan=True, allow_infinity=True, width=32), st.sampled_from([0.0, 1.0, -1.0, 1e30]))
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    st.lists(finite_or_not, min_size=4, max_size=4),
+    st.lists(finite_or_not, min_size=3, max_size=3),
+    st.lists(finite_or_not, min_size=6, max_size=6),
+    st.integers(0, 2**32 - 1),
+)
+def test_whatever_the_fields_hold_only_sane_states_come_out(q, rates, pv, t_ms):
+    d = decoder()
+    d.handle(lpos(t_ms, p=pv[:3], v=pv[3:]), 1.0)
+    ev = d.handle(att(t_ms, q=q, rates=rates), 1.0)
+    if ev is not None and ev.kind == "state":
+        s = ev.data
+        assert all(np.all(np.isfinite(a)) for a in (s.R, s.p, s.omega, s.v))
+        np.testing.assert_allclose(s.R.T @ s.R, np.eye(3), atol=1e-9)
+    else:
+        assert d.latest is None and sum(d.rejected.values()) >= 1
