@@ -560,9 +560,6 @@ def _jsonable(obj):
 
 def run_service(dep: Deployment, log_dir: str | None = None, use_uvloop: bool = False) -> int:
     """Run until the service finishes; returns its exit code."""
-    service = OffboardService(dep, log_dir)
-    if use_uvloop:
-        import uvloop
+    from hexa_offboard import eventloop
 
-        return uvloop.run(service.run())
-    return asyncio.run(service.run())
+    return eventloop.run(OffboardService(dep, log_dir).run(), "uvloop" if use_uvloop else None)

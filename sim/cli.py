@@ -51,6 +51,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--status-interval", type=float, metavar="S", help="seconds between status lines")
     p.add_argument("--duration", type=float, metavar="S", help="stop after this many wall-clock seconds")
     p.add_argument("--quiet", action="store_true", help="no status lines (the ready line is still printed)")
+    p.add_argument("--loop", choices=("auto", "asyncio", "uvloop"), help="event loop: uvloop if installed (auto, the default; or $HEXA_OFFBOARD_LOOP), asyncio, or uvloop")
 
 
 def build_config(args):
@@ -96,6 +97,7 @@ def build_config(args):
 
 def run(args) -> int:
     cfg = build_config(args)
+    from hexa_offboard import eventloop
     from sim.server import Simulator, format_links
     from sim.runner import READY_PREFIX
 
@@ -122,7 +124,7 @@ def run(args) -> int:
 
     started = time.perf_counter()
     try:
-        asyncio.run(main())
+        eventloop.run(main(), args.loop)
     except KeyboardInterrupt:  # a second Ctrl-C while shutting down
         pass
     s = sim.snapshot()

@@ -32,7 +32,8 @@ def add_arguments(p) -> None:
     p.add_argument("--connection", metavar="STR", help="override link.connection (udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, DEVICE,BAUD)")
     p.add_argument("--log-dir", metavar="DIR", help="override logging.dir")
     p.add_argument("--rate", type=float, metavar="HZ", help="override control.rate_hz")
-    p.add_argument("--uvloop", action="store_true", help="run on uvloop (pip install 'hexa-offboard[fast]')")
+    p.add_argument("--loop", choices=("auto", "asyncio", "uvloop"), help="event loop: uvloop if installed (auto, the default; or $HEXA_OFFBOARD_LOOP), asyncio, or uvloop")
+    p.add_argument("--uvloop", action="store_true", help="the same as --loop uvloop (pip install 'hexa-offboard[fast]')")
     p.add_argument("--lockstep", action="store_true", help="run on the simulator's clock (sim --lockstep with --lockstep-step = 1/rate; tests and demos only)")
 
 
@@ -55,9 +56,7 @@ def load_with_overrides(args):
 
 
 def run(args) -> int:
-    import asyncio
-
-    from hexa_offboard.errors import MissingExtraError
+    from hexa_offboard import eventloop
     from hexa_offboard.offboard import OffboardService
 
     dep = load_with_overrides(args)
@@ -67,10 +66,4 @@ def run(args) -> int:
 
         clock = LockstepClock(1.0 / dep.control.rate_hz)
     service = OffboardService(dep, log_dir=args.log_dir, clock=clock)
-    if args.uvloop:
-        try:
-            import uvloop
-        except ImportError:
-            raise MissingExtraError("uvloop", "fast") from None
-        return uvloop.run(service.run())
-    return asyncio.run(service.run())
+    return eventloop.run(service.run(), "uvloop" if args.uvloop else args.loop)
