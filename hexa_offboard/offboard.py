@@ -18,6 +18,7 @@ import asyncio
 import json
 import math
 import os
+import select
 import signal
 import time
 from dataclasses import asdict
@@ -58,17 +59,47 @@ def _set_timer_slack(ns: int = 1000) -> None:
 
 
 class RealClock:
-    """time.monotonic, and a wait that lands within tens of microseconds of a deadline."""
+    """time.monotonic, and a wait that lands within tens of microseconds of a deadline.
+
+    The fine wait blocks in select() on the link's socket (microsecond timeout) instead of
+    time.sleep, and lets the loop read whatever arrives: the tick sees the newest state, and
+    above ~800 Hz, where the coarse sleep never happens, the loop still receives at all.
+    """
 
     now = staticmethod(time.monotonic)
+    _link = _transport = _sock = None
+
+    def attach(self, link) -> None:
+        self._link = link
+
+    def _socket(self):
+        transport = getattr(self._link, "transport", None)  # a TCP link gets a new one per reconnect
+        if transport is not self._transport:
+            self._transport = transport
+            self._sock = transport.get_extra_info("socket") if transport is not None else None
+        return None if transport is None or transport.is_closing() else self._sock
 
     async def wait_until(self, deadline: float) -> None:
         remaining = deadline - time.monotonic()
         if remaining > COARSE_MARGIN_S:
             await asyncio.sleep(remaining - COARSE_MARGIN_S)
-        remaining = deadline - time.monotonic()
-        if remaining > SPIN_MARGIN_S:
-            time.sleep(remaining - SPIN_MARGIN_S)
+        else:
+            await asyncio.sleep(0)  # timers, signals and the serial link run every tick
+        while (remaining := deadline - time.monotonic() - SPIN_MARGIN_S) > 0:
+            sock = self._socket()
+            try:
+                readable = sock is not None and select.select((sock,), (), (), remaining)[0]
+            except (OSError, ValueError):  # closed under us: wait without it
+                sock = None
+            if sock is None:
+                time.sleep(remaining)
+                break
+            if not readable:
+                break
+            # asyncio's selector loop resumes this task before the read callbacks it has just
+            # queued, so yield twice; each callback reads one datagram, hence the repeat.
+            await asyncio.sleep(0)
+            await asyncio.sleep(0)
         while time.monotonic() < deadline:
             pass
 
@@ -191,6 +222,7 @@ class OffboardService:
         self.saturated_ticks = 0
         self.tracked_ticks = 0
         self._last = {}  # latest numbers for the status line
+        self._ref_att = ((), [])  # the logged reference attitude and its quaternion
         ncol = len(columns(self.n))
         self._row = [math.nan] * ncol
         self._nan_row = [math.nan] * ncol
@@ -435,8 +467,8 @@ class OffboardService:
         x = (*R.ravel().tolist(), *state.p.tolist(), *state.omega.tolist(), *state.v.tolist())
         r = self.mission.reference_flat(now)
         w, phi_rot, phi_trans, _ = self.controller.evaluate_flat(x, r)
-        wb = self._weight_body
-        prio = R.T @ wb
+        wb = self._weight_body  # R^T (-m g) below in floats (x holds R row-major): no numpy per tick
+        prio = (x[0] * wb[0] + x[3] * wb[1] + x[6] * wb[2], x[1] * wb[0] + x[4] * wb[1] + x[7] * wb[2], x[2] * wb[0] + x[5] * wb[1] + x[8] * wb[2])
         res = self.allocator.allocate(w, priority_force=prio)
         cmds = self.motors.thrust_to_command_list(res.thrusts)
         ok = self._send(self.encoder.actuators(_usec(now), cmds))
@@ -445,15 +477,18 @@ class OffboardService:
         # rotation angle of R_D^T R from its trace (tr = sum of the elementwise product)
         c = 0.5 * (sum(a * b for a, b in zip(r[:9], x[:9])) - 1.0)
         att_err = math.degrees(math.acos(max(-1.0, min(1.0, c))))
-        nsat = int(np.count_nonzero(res.saturated))
+        nsat = 0 if res.exact else int(np.count_nonzero(res.saturated))  # exact: none saturated
         self.tracked_ticks += 1
         if nsat:
             self.saturated_ticks += 1
         row[17:20] = r[9:12]
-        row[20:24] = rot_to_quat(np.array(r[:9]).reshape(3, 3)).tolist()
+        att = r[:9]
+        if att != self._ref_att[0]:  # converted again only when the reference attitude changes
+            self._ref_att = (att, rot_to_quat(np.array(att).reshape(3, 3)).tolist())
+        row[20:24] = self._ref_att[1]
         row[24:28] = (pos_err, att_err, phi_rot, phi_trans)
         row[28:34] = list(w)
-        row[34] = math.hypot(*res.unallocated.tolist())
+        row[34] = 0.0 if res.exact else math.hypot(*res.unallocated.tolist())
         row[35] = nsat
         row[36 : 36 + self.n] = res.thrusts.tolist()
         row[self._cmd0 : self._cmd0 + self.n] = cmds

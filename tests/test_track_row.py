@@ -1,0 +1,91 @@
+"""The service's tracking tick (OffboardService._track): the command and the logged row agree with
+the controller, the allocator and se3.rot_to_quat computed independently here."""
+
+import math
+import os
+
+import numpy as np
+
+from hexa_offboard.config import load_deployment
+from hexa_offboard.mavlink.codec import VehicleState
+from hexa_offboard.offboard import OffboardService
+from hexa_offboard.se3 import exp_so3, rot_to_quat
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+
+
+class _Counters:
+    tx_packets = 0
+
+
+class _Link:
+    counters = _Counters()
+
+    def __init__(self):
+        self.sent = []
+
+    def send(self, buf):
+        self.sent.append(buf)
+        return True
+
+
+def _service():
+    dep = load_deployment(os.path.join(ROOT, "config", "sitl.yaml"))  # paper trajectory, +-12 N rotors
+    s = OffboardService(dep, log_dir=None, out=lambda line: None)
+    s.link = _Link()
+    s.mission.start(0.0, np.eye(4))
+    return s
+
+
+def _expected(s, now, st):
+    x = (*st.R.ravel().tolist(), *st.p.tolist(), *st.omega.tolist(), *st.v.tolist())
+    r = s.mission.reference_flat(now)
+    w = s.controller.evaluate_flat(x, r)[0]
+    res = s.allocator.allocate(np.array(w), priority_force=st.R.T @ (-s.dep.airframe.mass * s.gravity))
+    return r, w, res
+
+
+def test_logged_reference_quaternion_follows_a_changing_reference_attitude():
+    s = _service()
+    row = list(s._row)
+    st = VehicleState(exp_so3([0.05, -0.02, 0.1]), np.array([0.1, 0.0, -1.4]), np.zeros(3), np.zeros(3), 1.0, 0.0)
+    t_traj = s.dep.mission.takeoff_duration_s + 4.0  # inside the paper trajectory: the attitude turns
+    seen = []
+    for now in (0.5, 1.0, t_traj, t_traj + 0.5, t_traj + 0.5, 1.0):  # repeats and a return
+        s._track(now, st, row)
+        r = s.mission.reference_flat(now)
+        q = rot_to_quat(np.array(r[:9]).reshape(3, 3))
+        assert row[20:24] == q.tolist()
+        seen.append(tuple(row[20:24]))
+    assert seen[2] != seen[3]  # the reference attitude did change along the trajectory
+
+
+def test_saturated_tick_logs_the_allocators_saturation_and_remainder():
+    s = _service()
+    row = list(s._row)
+    # 10 m below the reference and tilted: the wrench is far outside the +-12 N rotors' reach
+    st = VehicleState(exp_so3([0.4, 0.3, -0.2]), np.array([0.0, 0.0, 9.0]), np.array([1.0, -1.0, 0.5]), np.zeros(3), 1.0, 0.0)
+    now = 2.0
+    r, w, res = _expected(s, now, st)
+    assert not res.exact
+    assert s._track(now, st, row)
+    assert row[28:34] == list(w)
+    assert row[35] == int(np.count_nonzero(res.saturated)) > 0
+    assert math.isclose(row[34], float(np.linalg.norm(res.unallocated)), rel_tol=1e-9)
+    np.testing.assert_allclose(row[36:42], res.thrusts, rtol=0, atol=1e-9)
+    assert s.saturated_ticks == 1 and s.tracked_ticks == 1
+
+
+def test_exact_tick_logs_no_saturation_and_no_remainder():
+    s = _service()
+    row = list(s._row)
+    now = 1.0
+    ref = s.mission.reference_flat(now)
+    R = np.array(ref[:9]).reshape(3, 3)
+    st = VehicleState(R @ exp_so3([0.01, 0.0, 0.0]), np.array(ref[9:12]) + [0.01, 0.0, 0.0], np.zeros(3), np.zeros(3), 1.0, 0.0)
+    _, w, res = _expected(s, now, st)
+    assert res.exact
+    s._track(now, st, row)
+    assert row[34] == 0.0 and row[35] == 0
+    np.testing.assert_allclose(row[36:42], res.thrusts, rtol=0, atol=1e-12)
+    assert len(s.link.sent) == 1 and s.saturated_ticks == 0
