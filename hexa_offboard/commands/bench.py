@@ -15,10 +15,15 @@ Run the benchmarks in bench/ and print one table: each figure beside its baselin
 transcription of the same maths, or the naive way of doing the same job) and their ratio.
 
 Figures are medians (and p99 where it applies) on this machine, now; shared machines are noisy,
-so compare ratios within one run rather than absolute times across runs.
+so compare ratios within one run rather than absolute times across runs. The ratio column is
+baseline / ours for times (how many times faster) and ours / baseline where higher is better.
+
+The sitl suite flies `python -m sim` and `hexa-offboard run` as two processes in real time at
+250, 500 and 1000 Hz, on asyncio and on uvloop (--quick: 250 and 500 Hz, the default loop), beside
+the same service waiting with a naive `await asyncio.sleep()`; see docs/performance.md.
 
 examples:
-  hexa-offboard bench --quick          about 30 s
+  hexa-offboard bench --quick          about 30 s (the full run: about 2.5 min)
   hexa-offboard bench --json > bench.json
   hexa-offboard bench --only control allocation
 """
@@ -26,6 +31,7 @@ examples:
 # (short name, module); a module that is absent from this build is reported, not fatal.
 SUITES = [
     ("control", "bench.bench_control"),
+    ("tick", "bench.bench_tick"),
     ("allocation", "bench.bench_allocation"),
     ("mavlink", "bench.bench_mavlink"),
     ("design", "bench.bench_design"),
@@ -49,8 +55,33 @@ def _fmt(v) -> str:
     return f"{v:.3g}"
 
 
+def _cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as fh:
+            for line in fh:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _numpy_version() -> str:
+    import numpy
+
+    return numpy.__version__
+
+
+def _loadavg() -> str:
+    try:
+        return " ".join(f"{x:.2f}" for x in os.getloadavg())
+    except OSError:
+        return "n/a"
+
+
 def run(args) -> int:
     results: dict = {}
+    load0 = _loadavg()
     skipped = []
     t_start = time.perf_counter()
     for name, modname in SUITES:
@@ -73,11 +104,14 @@ def run(args) -> int:
         return 0
     cmd = "hexa-offboard bench" + (" --quick" if args.quick else "") + (f" --only {' '.join(args.only)}" if args.only else "")
     print(f"command: {cmd}")
-    print(f"machine: {platform.machine()}, {os.cpu_count()} cores, Python {platform.python_version()}, {platform.platform()}")
+    print(f"machine: {_cpu_model()}, {os.cpu_count()} cores, Python {platform.python_version()}, numpy {_numpy_version()}, {platform.platform()}")
+    print(f"load average at the start: {load0}; at the end: {_loadavg()}")
     print(f"{'benchmark':48s} {'median':>9s} {'p99':>9s} {'unit':>6s} {'baseline':>9s} {'ratio':>7s}")
     for key, r in results.items():
         base = r.get("baseline_median")
-        ratio = f"{base / r['median']:.1f}x" if base and r.get("median") else "-"
+        ratio = "-"
+        if base and r.get("median"):
+            ratio = f"{(r['median'] / base) if r.get('higher_is_better') else (base / r['median']):.1f}x"
         print(f"{key:48s} {_fmt(r.get('median')):>9s} {_fmt(r.get('p99')):>9s} {r.get('unit', ''):>6s} {_fmt(base):>9s} {ratio:>7s}")
         if r.get("note"):
             print(f"    {r['note']}")

@@ -1,0 +1,281 @@
+"""The closed loop in SITL, in real time: `python -m sim` and `hexa-offboard run` as two processes.
+
+Run: python -m bench.bench_sitl [--quick] [--json]
+
+For each control rate (250, 500, 1000 Hz; quick: 250 and 500) and event loop (asyncio, uvloop;
+quick: the default one), a temporary deployment derived from config/sitl.yaml (free 127.0.0.1
+ports, telemetry requested at the control rate, a 1 m take-off into a hover, SIGTERM stops
+streaming) is flown. Once the service reports ACTIVE, the bench waits WARMUP_S, then measures
+over FLIGHT_S of flight:
+
+- achieved rate and missed deadlines: from the flight log's tick times in that window;
+- tick lateness (how late each tick ran after its deadline) and state age (time since the state
+  a command was computed from was received): p50 and p99 of the flight log's per-tick columns;
+- CPU of the service process: its /proc/PID/task/*/schedstat run time over the window, as a
+  percentage of one core (the simulator's is in the note: both share the machine's cores).
+
+Baseline: the same service with its precise wait replaced by `await asyncio.sleep(deadline -
+now)` (NaiveSleepClock, standard asyncio loop) -- the naive loop, whose selector rounds every
+timeout up to whole milliseconds.
+"""
+
+from __future__ import annotations
+
+import argparse
+import glob
+import json
+import os
+import queue
+import re
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+
+import numpy as np
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+SITL_YAML = os.path.join(ROOT, "config", "sitl.yaml")
+WARMUP_S = 0.3
+_LISTEN_RE = re.compile(r"listening on UDP ([\d.]+):(\d+)")
+_LOGS_RE = re.compile(r"logs in (.+)$")
+_ACTIVE = "-> ACTIVE"
+_SIM_READY = "hexa-offboard sim: ready"
+
+
+def write_deployment(folder: str, rate: float, hover_s: float) -> str:
+    """A deployment YAML in `folder`: config/sitl.yaml with the bench's rate, mission and ports."""
+    import yaml
+
+    from hexa_offboard.yamlcheck import load_yaml_file
+
+    data = load_yaml_file(SITL_YAML)
+    if isinstance(data.get("airframe"), str) and not os.path.isabs(data["airframe"]):
+        data["airframe"] = os.path.join(os.path.dirname(SITL_YAML), data["airframe"])
+    data["control"]["rate_hz"] = rate
+    data["telemetry"]["rate_hz"] = rate  # a fresh state for every tick, if the link keeps up
+    data["mission"] = {"takeoff": {"height_m": 1.0, "duration_s": 1.0}, "trajectory": {"type": "hover", "duration_s": hover_s}}
+    data["failsafe"]["on_signal"] = "stop"  # the bench ends the flight with SIGTERM: no landing
+    # a shorter hand-shake: OFFBOARD and arming are confirmed by the next heartbeat
+    data["handshake"]["stream_before_offboard_s"] = 0.5
+    data["logging"] = {"dir": folder}
+    sim = data["simulator"]
+    sim["status_interval"] = 3600.0
+    sim["streams"]["HEARTBEAT"] = 10
+    sim["links"] = {"companion": {"bind": "127.0.0.1:0"}}  # no GCS link; send_to on the command line
+    path = os.path.join(folder, "deployment.yaml")
+    with open(path, "w", encoding="utf-8") as fh:
+        fh.write(f"# hexa-offboard bench sitl: {SITL_YAML} at {rate:g} Hz\n")
+        yaml.safe_dump(data, fh, sort_keys=False)
+    return path
+
+
+class _Child:
+    """A child process; its merged stdout/stderr lines go to a queue (and a short tail)."""
+
+    def __init__(self, cmd: list[str]):
+        env = dict(os.environ)
+        env["PYTHONPATH"] = ROOT + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
+        env["PYTHONUNBUFFERED"] = "1"
+        self.popen = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, cwd=ROOT)
+        self.lines: queue.Queue = queue.Queue()
+        self.tail: list[str] = []
+        threading.Thread(target=self._read, daemon=True).start()
+
+    def _read(self) -> None:
+        for line in self.popen.stdout:
+            self.tail = (self.tail + [line.rstrip()])[-10:]
+            self.lines.put(line.rstrip("\n"))
+        self.lines.put(None)
+
+    def wait_for(self, test, timeout: float):
+        """The first line for which test(line) is truthy (its value), or None (timeout or exit)."""
+        end = time.monotonic() + timeout
+        while True:
+            try:
+                line = self.lines.get(timeout=max(0.0, end - time.monotonic()))
+            except queue.Empty:
+                return None
+            if line is None:
+                return None
+            hit = test(line)
+            if hit:
+                return hit
+
+    def stop(self, sig=signal.SIGINT, timeout: float = 15.0) -> int:
+        if self.popen.poll() is None:
+            self.popen.send_signal(sig)
+        try:
+            return self.popen.wait(timeout)
+        except subprocess.TimeoutExpired:
+            self.popen.kill()
+            return self.popen.wait(5)
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("127.0.0.1", 0))
+        return sock.getsockname()[1]
+
+
+def cpu_seconds(pid: int) -> float:
+    """Run time of every thread of `pid` (ns resolution from schedstat; utime+stime otherwise)."""
+    total, found = 0.0, False
+    for path in glob.glob(f"/proc/{pid}/task/*/schedstat"):
+        try:
+            with open(path) as fh:
+                total += int(fh.read().split()[0]) * 1e-9
+            found = True
+        except (OSError, ValueError, IndexError):
+            pass
+    if found:
+        return total
+    with open(f"/proc/{pid}/stat") as fh:
+        fields = fh.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def window_figures(log: dict, period: float, start: float, span: float) -> dict:
+    """Rate, missed deadlines, lateness, state age and compute over [start, start + span] of t_s."""
+    t = log["t_s"]
+    sel = (t >= start) & (t <= start + span) & (log["mode"] == 4)  # Mode.ACTIVE
+    if np.count_nonzero(sel) < 10:
+        raise RuntimeError(f"only {np.count_nonzero(sel)} ticks in the measured window")
+    tw = t[sel]
+    deadlines = tw - log["lateness_us"][sel] * 1e-6  # on the grid t_0 + k period
+    age = log["state_age_us"][sel]
+    age = age[np.isfinite(age)]
+    comp = log["compute_us"][sel]
+    comp = comp[np.isfinite(comp)]
+    late = log["lateness_us"][sel]
+    return {
+        "rate_hz": (tw.size - 1) / (tw[-1] - tw[0]),
+        "missed": int(round((deadlines[-1] - deadlines[0]) / period)) + 1 - tw.size,  # skipped, never run
+        "ticks": int(tw.size),
+        "late_p50": float(np.percentile(late, 50)),
+        "late_p99": float(np.percentile(late, 99)),
+        "age_p50": float(np.percentile(age, 50)) if age.size else float("nan"),
+        "age_p99": float(np.percentile(age, 99)) if age.size else float("nan"),
+        "compute_p50": float(np.percentile(comp, 50)) if comp.size else float("nan"),
+        "sent_fraction": float(np.mean(log["sent"][sel])),
+    }
+
+
+def fly(rate: float, flight_s: float, loop: str, naive: bool = False) -> dict:
+    """One real-time SITL flight; figures over flight_s seconds of hover (see the module doc)."""
+    from hexa_offboard.flightlog import read_flight_log
+
+    with tempfile.TemporaryDirectory(prefix="hexa-bench-sitl-") as folder:
+        cfg = write_deployment(folder, rate, hover_s=flight_s + 30.0)
+        if naive:
+            service_cmd = [sys.executable, "-m", "bench.bench_sitl", "--naive-service", cfg]
+        else:
+            service_cmd = [sys.executable, "-m", "hexa_offboard", "run", "--config", cfg, "--loop", loop]
+        port = _free_udp_port()  # both processes start at once: each takes most of a second to import
+        service = _Child(service_cmd + ["--connection", f"udpin:127.0.0.1:{port}"])
+        sim = _Child([sys.executable, "-m", "sim", "--config", cfg, "--quiet", "--loop", "auto", "--send-to", f"companion=127.0.0.1:{port}"])
+        try:
+            m = service.wait_for(_LISTEN_RE.search, 30.0)
+            if m is None:
+                raise RuntimeError("the service did not start: " + " / ".join(service.tail))
+            run_dir = _LOGS_RE.search(m.string).group(1).strip()
+            if sim.wait_for(lambda s: s.startswith(_SIM_READY), 30.0) is None:
+                raise RuntimeError("the simulator did not start: " + " / ".join(sim.tail))
+            if service.wait_for(lambda s: _ACTIVE in s, 30.0) is None:
+                raise RuntimeError("the service did not reach ACTIVE: " + " / ".join(service.tail))
+            t_active = time.monotonic()
+            time.sleep(WARMUP_S)
+            c0, s0, w0 = cpu_seconds(service.popen.pid), cpu_seconds(sim.popen.pid), time.monotonic()
+            time.sleep(flight_s)
+            c1, s1, w1 = cpu_seconds(service.popen.pid), cpu_seconds(sim.popen.pid), time.monotonic()
+            service.stop(signal.SIGTERM)
+        finally:
+            for child in (service, sim):
+                child.stop()
+        log = read_flight_log(os.path.join(run_dir, "flight.csv"))
+        t_first = float(log["t_s"][np.argmax(log["mode"] == 4)])  # service time of the ACTIVE line
+        fig = window_figures(log, 1.0 / rate, t_first + (w0 - t_active), w1 - w0)
+    fig["cpu_pct"] = 100.0 * (c1 - c0) / (w1 - w0)
+    fig["sim_cpu_pct"] = 100.0 * (s1 - s0) / (w1 - w0)
+    return fig
+
+
+def _naive_service(argv: list[str]) -> int:
+    """`python -m bench.bench_sitl --naive-service CONFIG --connection STR`: the baseline service."""
+    import asyncio
+
+    from hexa_offboard import eventloop
+    from hexa_offboard.commands.run import load_with_overrides
+    from hexa_offboard.offboard import OffboardService, RealClock
+
+    class NaiveSleepClock(RealClock):
+        async def wait_until(self, deadline: float) -> None:
+            await asyncio.sleep(max(0.0, deadline - time.monotonic()))
+
+    p = argparse.ArgumentParser(prog="python -m bench.bench_sitl --naive-service")
+    p.add_argument("config")
+    p.add_argument("--connection")
+    args = p.parse_args(argv)
+    dep = load_with_overrides(argparse.Namespace(config=args.config, connection=args.connection, rate=None))
+    return eventloop.run(OffboardService(dep, clock=NaiveSleepClock()).run(), "asyncio")
+
+
+def _entry(figs: dict, base: dict | None, metric: str) -> dict:
+    b = base or {}
+    if metric == "rate":
+        return {"median": figs["rate_hz"], "p99": None, "unit": "Hz", "baseline_median": b.get("rate_hz"),
+                "higher_is_better": True,
+                "note": f"missed deadlines {figs['missed']} of {figs['ticks']} ticks (baseline {b.get('missed', '-')}); "
+                        f"commands sent on {100 * figs['sent_fraction']:.1f} % of ticks"}  # fmt: skip
+    if metric == "lateness":
+        return {"median": figs["late_p50"], "p99": figs["late_p99"], "unit": "us", "baseline_median": b.get("late_p50")}
+    if metric == "state_age":
+        return {"median": figs["age_p50"], "p99": figs["age_p99"], "unit": "us", "baseline_median": b.get("age_p50")}
+    return {"median": figs["cpu_pct"], "p99": None, "unit": "%core", "baseline_median": b.get("cpu_pct"),
+            "note": f"tick work p50 {figs['compute_p50']:.0f} us; simulator process {figs['sim_cpu_pct']:.0f} % of a core"}  # fmt: skip
+
+
+def run(quick: bool = False) -> dict:
+    from hexa_offboard import eventloop
+
+    rates = (250, 500) if quick else (250, 500, 1000)
+    flight_s = 3.0 if quick else 6.0
+    loops = (eventloop.resolve(None),) if quick else ("asyncio", "uvloop")
+    if "uvloop" in loops and eventloop.resolve("auto") != "uvloop":
+        loops = ("asyncio",)  # uvloop (extra `fast`) not installed
+    out = {}
+    for rate in rates:
+        base = fly(rate, flight_s, "asyncio", naive=True) if (not quick or rate == rates[0]) else None
+        for loop in loops:
+            figs = fly(rate, flight_s, loop)
+            for metric in ("rate", "lateness", "state_age", "cpu"):
+                out[f"sitl_{rate}hz_{loop}_{metric}"] = _entry(figs, base, metric)
+    return out
+
+
+def main(argv=None) -> None:
+    argv = sys.argv[1:] if argv is None else argv
+    if argv[:1] == ["--naive-service"]:
+        sys.exit(_naive_service(argv[1:]))
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--quick", action="store_true")
+    p.add_argument("--json", action="store_true")
+    args = p.parse_args(argv)
+    res = run(args.quick)
+    if args.json:
+        print(json.dumps(res, indent=2))
+        return
+    print("command: python -m bench.bench_sitl" + (" --quick" if args.quick else ""))
+    for name, r in res.items():
+        p99 = "-" if r["p99"] is None else f"{r['p99']:.0f}"
+        base = "-" if r["baseline_median"] is None else f"{r['baseline_median']:.1f}"
+        print(f"{name:34s} median {r['median']:9.1f} {r['unit']:5s} p99 {p99:>7s}  baseline {base:>8s}")
+        if r.get("note"):
+            print(f"    {r['note']}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,141 @@
+"""The service's per-tick work, in process (no sockets): what one control tick costs on a warm CPU.
+
+Run: python -m bench.bench_tick [--quick] [--json]
+
+The deployment is config/sitl.yaml (1.5 kg tilted hexarotor, its gains, NED gravity); states are
+small random errors about the mission's reference (take-off and the paper trajectory); the few
+whose allocation saturates are left out, so every allocation is exact, as in normal flight.
+
+- controller+allocation: GeometricController.evaluate_flat, then Allocator.allocate with the
+  gravity priority force -- the pair the 5 us target is about. Baseline: the same maths in plain
+  numpy (hexa_offboard.control_reference.evaluate, then M^-1 @ W with a box check).
+- service_track_tick: OffboardService._track, the whole tracking tick of the service: state
+  unpacking, reference, controller, allocation, motor map, packing SET_ACTUATOR_CONTROL_TARGET,
+  the log row (the send goes to a link that only counts). Baseline: the numpy transcription of the
+  same pipeline (control_reference, M^-1 @ W, a vectorised signed-square map, a new pymavlink
+  message per tick).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
+
+from bench.timing import summary_us, time_calls
+from hexa_offboard import control_reference
+from hexa_offboard.config import load_deployment
+from hexa_offboard.control import Reference
+from hexa_offboard.dynamics import RigidBodyState
+from hexa_offboard.mavlink.codec import VehicleState
+from hexa_offboard.offboard import OffboardService
+from hexa_offboard.se3 import exp_so3
+
+SITL_YAML = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "config", "sitl.yaml")
+
+
+class _CountingLink:
+    class counters:
+        tx_packets = 0
+
+    def send(self, buf) -> bool:
+        return True
+
+
+def _cases(service, n, seed=0):
+    """(now, VehicleState) pairs: small errors about the mission reference at random times."""
+    rng = np.random.default_rng(seed)
+    m = service.dep.mission
+    span = m.takeoff_duration_s + m.trajectory.duration_s
+    out = []
+    for _ in range(n):
+        now = float(rng.uniform(0.0, span))
+        r = service.mission.reference_flat(now)
+        R = np.array(r[:9]).reshape(3, 3) @ exp_so3(rng.normal(scale=0.02, size=3))
+        p = np.array(r[9:12]) + rng.normal(scale=0.02, size=3)
+        out.append((now, VehicleState(R, p, rng.normal(scale=0.05, size=3), rng.normal(scale=0.05, size=3), now, now)))
+    return out
+
+
+def run(quick: bool = False) -> dict:
+    n, reps = (200, 5) if quick else (500, 20)
+    dep = load_deployment(SITL_YAML)
+    s = OffboardService(dep, log_dir=None, out=lambda line: None)
+    s.link = _CountingLink()
+    s.mission.start(0.0, np.eye(4))
+    af, gains, g = dep.airframe, dep.control.gains, s.gravity
+    Minv = np.linalg.inv(af.effectiveness)
+    lo, hi = af.thrust_min, af.thrust_max
+    weight = -af.mass * g
+    cases = _cases(s, n)
+    flat = [(tuple((*st.R.ravel().tolist(), *st.p.tolist(), *st.omega.tolist(), *st.v.tolist())), s.mission.reference_flat(now), st.R)
+            for now, st in cases]  # fmt: skip
+    numpy_cases = []
+    for now, st in cases:
+        a = np.array(s.mission.reference_flat(now))
+        H = np.eye(4)
+        H[:3, :3], H[:3, 3] = a[:9].reshape(3, 3), a[9:12]
+        numpy_cases.append((now, RigidBodyState(st.R, st.p, st.omega, st.v), Reference(H, a[12:18], a[18:24])))
+
+    ctrl, alloc = s.controller, s.allocator
+    wb = s._weight_body
+
+    def ours(x, r, R):
+        w = ctrl.evaluate_flat(x, r)[0]
+        prio = (x[0] * wb[0] + x[3] * wb[1] + x[6] * wb[2], x[1] * wb[0] + x[4] * wb[1] + x[7] * wb[2], x[2] * wb[0] + x[5] * wb[1] + x[8] * wb[2])
+        return alloc.allocate(w, priority_force=prio)
+
+    def numpy_control_allocation(now, st, ref):
+        W = control_reference.evaluate(gains, af.mass, af.inertia, g, st, ref)[0]
+        thrusts = Minv @ W
+        return thrusts, bool(np.all(thrusts >= lo) and np.all(thrusts <= hi)), st.R.T @ weight
+
+    keep = [k for k, c in enumerate(flat) if ours(*c).exact]  # normal flight: nothing saturated
+    flat, numpy_cases, cases = [flat[k] for k in keep], [numpy_cases[k] for k in keep], [cases[k] for k in keep]
+    base_ca = time_calls(numpy_control_allocation, numpy_cases, repeats=max(1, reps // 4))
+    out = {"controller+allocation": summary_us(time_calls(ours, flat, repeats=reps), base_ca)}
+    out["controller+allocation"]["note"] = (
+        f"evaluate_flat + allocate (exact) on the 1.5 kg hexarotor, {len(flat)} states (target <= 5 us median)"
+    )
+
+    row = list(s._row)
+    track_args = [(now, st, row) for now, st in cases]
+    mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=191)
+    tmax, tneg = hi, -lo
+
+    def numpy_tick(now, st, ref):
+        W = control_reference.evaluate(gains, af.mass, af.inertia, g, st, ref)[0]
+        t = np.clip(Minv @ W, lo, hi)
+        u = np.sign(t) * np.sqrt(np.where(t >= 0, t / tmax, -t / tneg))
+        controls = np.zeros(8)
+        controls[: u.size] = u
+        return mavlink2.MAVLink_set_actuator_control_target_message(int(now * 1e6), 0, 1, 1, controls.tolist()).pack(mav)
+
+    base_tick = time_calls(numpy_tick, numpy_cases, repeats=max(1, reps // 4))
+    out["service_track_tick"] = summary_us(time_calls(s._track, track_args, repeats=reps), base_tick)
+    out["service_track_tick"]["note"] = "OffboardService._track warm, no socket: controller, allocation, motor map, pack, log row"
+    return out
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--quick", action="store_true")
+    p.add_argument("--json", action="store_true")
+    args = p.parse_args()
+    res = run(args.quick)
+    if args.json:
+        print(json.dumps(res, indent=2))
+        return
+    print("command: python -m bench.bench_tick" + (" --quick" if args.quick else ""))
+    for name, r in res.items():
+        ratio = r["baseline_median"] / r["median"]
+        print(f"{name:24s} median {r['median']:8.2f} us  p99 {r['p99']:8.2f} us  baseline {r['baseline_median']:8.2f} us  ({ratio:.1f}x)")
+        if r.get("note"):
+            print(f"    {r['note']}")
+
+
+if __name__ == "__main__":
+    main()
