@@ -109,12 +109,14 @@ class LockstepClock:
     simulator by exactly one step (`sim --lockstep-step`, which must equal 1 / control.rate_hz).
 
     now() = step x datagrams sent: the simulator's time since our first datagram. The simulator
-    stamps the telemetry it sends while handling our n-th datagram with T0 + (n - 1) step, so
-    after sending, wait_until() waits until telemetry with the stamp of our latest datagram has
-    arrived (and every datagram already in the socket has been read): each tick then sees the
-    state that the previous command led to, on any machine at any load. T0 is estimated as the
-    largest stamp - (n_at_receipt - 1) step seen (exact once a reply arrives with nothing in
-    flight). A step with no telemetry due answers nothing: the wait gives up after
+    runs on a grid of whole steps, and the telemetry it sends while handling our n-th datagram
+    is stamped inside step k0 + n - 1 (at its start for a stream as fast as the steps, up to a
+    physics period before its end for a slower one, such as PX4's default 30 Hz position). So
+    after sending, wait_until() waits until telemetry stamped inside the step of our latest
+    datagram has arrived (and every datagram already in the socket has been read): each tick
+    then sees the state that the previous command led to, on any machine at any load. k0 is
+    estimated as the largest stamp's step - (n_at_receipt - 1) seen (exact once a reply arrives
+    with nothing in flight). A step with no telemetry due answers nothing: the wait gives up after
     REPLY_TIMEOUT_S of wall time. `pulse`: the service sends a heartbeat on a tick that sent
     nothing else, because a silent service would stop the simulator's clock; a tick that could
     send nothing at all (no peer yet) still counts one step, so timeouts run without a simulator.
@@ -127,8 +129,8 @@ class LockstepClock:
         self.step = step
         self._n = 0  # datagrams sent (plus ticks that could send nothing)
         self._n_at_wait = -1
-        self._t0 = -math.inf  # simulator time at our first datagram (lower bound)
-        self._stamp = -math.inf  # latest telemetry stamp
+        self._k0 = -math.inf  # the simulator's step index at our first datagram (lower bound)
+        self._stamp = -math.inf  # step index of the latest telemetry stamp
         self._event = None
         self._sock = None
 
@@ -146,15 +148,19 @@ class LockstepClock:
         pass
 
     def observe(self, fc_time: float) -> None:
-        self._stamp = max(self._stamp, fc_time)
-        self._t0 = max(self._t0, fc_time - (self._n - 1) * self.step)
+        # Only the step a stamp falls in says which datagram it answers: an estimate from the
+        # raw stamp would keep the latest phase inside a step and wait out the timeout on
+        # every tick whose telemetry came earlier in its step.
+        k = math.floor(fc_time / self.step + 1e-6)
+        self._stamp = max(self._stamp, k)
+        self._k0 = max(self._k0, k - (self._n - 1))
         if self._event is not None and self._caught_up():
             self._event.set()
 
     def _caught_up(self) -> bool:
-        if self._t0 == -math.inf:  # no telemetry yet: wait for the first answer
+        if self._k0 == -math.inf:  # no telemetry yet: wait for the first answer
             return False
-        return self._stamp >= self._t0 + (self._n - 1.5) * self.step
+        return self._stamp >= self._k0 + self._n - 1
 
     async def wait_until(self, deadline: float) -> None:
         import select

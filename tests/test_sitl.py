@@ -16,8 +16,6 @@ import time
 
 import numpy as np
 import pytest
-import yaml
-from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
 from hexa_offboard.config import load_deployment
@@ -26,85 +24,27 @@ from hexa_offboard.offboard import LockstepClock, OffboardService
 from hexa_offboard.service import FLYING, Mode
 from sim import SimulatorThread
 from sim.client import MavClient, loopback_config
-
-ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-AIRFRAME = os.path.join(ROOT, "config", "airframes", "tilted_hex_1p5kg.yaml")
-STEP = 0.004  # simulator lockstep step = control period at 250 Hz
-PX4_AUTO, PX4_AUTO_LOITER = 4, 3
-
-
-def deployment_dict(connection, **sections):
-    d = {
-        "airframe": AIRFRAME,
-        "link": {"connection": connection, "fc_timeout_s": 5.0},
-        "telemetry": {"rate_hz": 250},
-        "control": {"rate_hz": 250, "gains": {"kp1": [2.0, 2.0, 2.0], "kp2": 13.5, "kd": [0.4, 0.4, 0.55, 9.0, 9.0, 9.0]}},
-        "handshake": {"auto_offboard": True, "auto_arm": True},
-        "mission": {
-            "takeoff": {"height_m": 1.0, "duration_s": 2.0},
-            "trajectory": {"type": "paper", "duration_s": 8.0, "ramp_s": 2.0, "radius_m": 0.5, "omega_rad_s": 0.8},
-            "land": {"speed_m_s": 0.6, "level_s": 1.0, "settle_s": 0.5},
-        },
-        "failsafe": {"telemetry_timeout_s": 0.5},
-        "logging": {"status_interval_s": 3600},
-    }
-    for name, value in sections.items():
-        d.setdefault(name, {}).update(value)
-    return d
-
-
-def write_deployment(tmp_path, data, name="deploy.yaml"):
-    path = tmp_path / name
-    path.write_text(yaml.safe_dump(data))
-    return str(path)
-
-
-def free_udp_port():
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+from sitl_helpers import (
+    PX4_AUTO,
+    PX4_AUTO_LOITER,
+    ROOT,
+    STEP,
+    DropoutProxy,
+    deployment_dict,
+    fly,
+    free_udp_port,
+    new_parser,
+    ours,
+    read_tlog,
+    wait_for,
+    write_deployment,
+)
 
 
 @pytest.fixture
 def lockstep_sim():
     with SimulatorThread(loopback_config(free_udp_port(), lockstep_step=STEP)) as handle:
         yield handle
-
-
-def fly(tmp_path, data, scenario=None, clock=None):
-    """Run the service to its end in this process; `scenario(service)` runs beside it."""
-    dep = load_deployment(write_deployment(tmp_path, data))
-    lines = []
-    service = OffboardService(dep, log_dir=str(tmp_path / "logs"), out=lines.append, clock=clock or LockstepClock(STEP), install_signals=False)
-
-    async def main():
-        task = asyncio.create_task(service.run())
-        if scenario is not None:
-            helper = asyncio.create_task(scenario(service))
-        code = await asyncio.wait_for(task, 300)
-        if scenario is not None:
-            helper.cancel()
-        return code
-
-    code = asyncio.run(main())
-    return service, code, lines
-
-
-async def wait_for(predicate, poll=0.002):
-    while not predicate():
-        await asyncio.sleep(poll)
-
-
-def read_tlog(path):
-    log = mavutil.mavlink_connection(path)
-    out = []
-    while (m := log.recv_match()) is not None:
-        out.append(m)
-    return out
-
-
-def ours(msgs):
-    return [m for m in msgs if m.get_srcComponent() == 191]
 
 
 # ---------------------------------------------------------------------------- the mission
@@ -213,37 +153,6 @@ def test_pilot_takeover_stops_commanding(tmp_path, lockstep_sim):
 
 
 # ---------------------------------------------------------------------------- telemetry loss
-
-
-class DropoutProxy(asyncio.DatagramProtocol):
-    """Service <-> proxy <-> simulator; `blocked` drops the simulator -> service direction."""
-
-    def __init__(self, sim_addr):
-        self.sim_addr = sim_addr
-        self.client = None
-        self.blocked = False
-        self.dropped = 0
-        self.transport = None
-        self.upstream = None
-
-    async def start(self):
-        loop = asyncio.get_running_loop()
-        self.transport, _ = await loop.create_datagram_endpoint(lambda: self, local_addr=("127.0.0.1", 0))
-        outer = self
-
-        class Up(asyncio.DatagramProtocol):
-            def datagram_received(self, data, addr):
-                if outer.blocked:
-                    outer.dropped += 1
-                elif outer.client is not None:
-                    outer.transport.sendto(data, outer.client)
-
-        self.upstream, _ = await loop.create_datagram_endpoint(Up, remote_addr=self.sim_addr)
-        return self.transport.get_extra_info("sockname")[1]
-
-    def datagram_received(self, data, addr):
-        self.client = addr
-        self.upstream.sendto(data)
 
 
 def test_telemetry_dropouts_pause_then_stop_commanding(tmp_path, lockstep_sim):
@@ -365,12 +274,6 @@ def test_flight_controller_that_never_answers(tmp_path):
     summary = json.load(open(os.path.join(service.run_dir, "summary.json")))
     assert summary["final_mode"] == "FC_LOST" and summary["commands_sent"] == 0
     assert any("no heartbeat" in line for line in lines)
-
-
-def new_parser():
-    mav = mavlink2.MAVLink(None)
-    mav.robust_parsing = True
-    return mav
 
 
 # ---------------------------------------------------------------------------- SIGTERM

@@ -1,0 +1,145 @@
+"""Shared helpers of the SITL tests (tests/test_sitl.py, tests/test_faults.py): the service in
+this process on a LockstepClock against the loopback simulator, real UDP on 127.0.0.1.
+
+In lockstep the simulator advances one step per datagram the service sends and the service runs
+on that clock (offboard.LockstepClock), so a flight is the same on any machine at any load;
+every time is simulated time.
+"""
+
+import asyncio
+import os
+import socket
+
+import numpy as np
+import yaml
+from pymavlink import mavutil
+from pymavlink.dialects.v20 import common as mavlink2
+
+from hexa_offboard.config import load_deployment
+from hexa_offboard.flightlog import read_flight_log
+from hexa_offboard.offboard import LockstepClock, OffboardService
+from hexa_offboard.service import FLYING
+
+ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+AIRFRAME = os.path.join(ROOT, "config", "airframes", "tilted_hex_1p5kg.yaml")
+STEP = 0.004  # simulator lockstep step = control period at 250 Hz
+PX4_AUTO, PX4_AUTO_LOITER = 4, 3
+
+
+def deployment_dict(connection, **sections):
+    d = {
+        "airframe": AIRFRAME,
+        "link": {"connection": connection, "fc_timeout_s": 5.0},
+        "telemetry": {"rate_hz": 250},
+        "control": {"rate_hz": 250, "gains": {"kp1": [2.0, 2.0, 2.0], "kp2": 13.5, "kd": [0.4, 0.4, 0.55, 9.0, 9.0, 9.0]}},
+        "handshake": {"auto_offboard": True, "auto_arm": True},
+        "mission": {
+            "takeoff": {"height_m": 1.0, "duration_s": 2.0},
+            "trajectory": {"type": "paper", "duration_s": 8.0, "ramp_s": 2.0, "radius_m": 0.5, "omega_rad_s": 0.8},
+            "land": {"speed_m_s": 0.6, "level_s": 1.0, "settle_s": 0.5},
+        },
+        "failsafe": {"telemetry_timeout_s": 0.5},
+        "logging": {"status_interval_s": 3600},
+    }
+    for name, value in sections.items():
+        d.setdefault(name, {}).update(value)
+    return d
+
+
+def write_deployment(tmp_path, data, name="deploy.yaml"):
+    path = tmp_path / name
+    path.write_text(yaml.safe_dump(data))
+    return str(path)
+
+
+def free_udp_port():
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def make_service(tmp_path, data, clock=None, out=None):
+    dep = load_deployment(write_deployment(tmp_path, data))
+    return OffboardService(dep, log_dir=str(tmp_path / "logs"), out=out or (lambda s: None), clock=clock or LockstepClock(STEP), install_signals=False)
+
+
+def fly(tmp_path, data, scenario=None, clock=None):
+    """Run the service to its end in this process; `scenario(service)` runs beside it."""
+    lines = []
+    service = make_service(tmp_path, data, clock, lines.append)
+
+    async def main():
+        task = asyncio.create_task(service.run())
+        if scenario is not None:
+            helper = asyncio.create_task(scenario(service))
+        code = await asyncio.wait_for(task, 300)
+        if scenario is not None:
+            helper.cancel()
+        return code
+
+    code = asyncio.run(main())
+    return service, code, lines
+
+
+async def wait_for(predicate, poll=0.002):
+    while not predicate():
+        await asyncio.sleep(poll)
+
+
+def read_tlog(path):
+    log = mavutil.mavlink_connection(path)
+    out = []
+    while (m := log.recv_match()) is not None:
+        out.append(m)
+    return out
+
+
+def ours(msgs):
+    return [m for m in msgs if m.get_srcComponent() == 191]
+
+
+def new_parser():
+    mav = mavlink2.MAVLink(None)
+    mav.robust_parsing = True
+    return mav
+
+
+def flight_log_of(service):
+    return read_flight_log(os.path.join(service.run_dir, "flight.csv"))
+
+
+def never_stale(log, max_age_s):
+    """True if every command sent while flying came from a state no older than max_age_s."""
+    sent = (log["sent"] > 0) & np.isin(log["mode"], [int(x) for x in FLYING])
+    return bool(np.all(log["state_age_us"][sent] <= max_age_s * 1e6))
+
+
+class DropoutProxy(asyncio.DatagramProtocol):
+    """Service <-> proxy <-> simulator; `blocked` drops the simulator -> service direction."""
+
+    def __init__(self, sim_addr):
+        self.sim_addr = sim_addr
+        self.client = None
+        self.blocked = False
+        self.dropped = 0
+        self.transport = None
+        self.upstream = None
+
+    async def start(self):
+        loop = asyncio.get_running_loop()
+        self.transport, _ = await loop.create_datagram_endpoint(lambda: self, local_addr=("127.0.0.1", 0))
+        outer = self
+
+        class Up(asyncio.DatagramProtocol):
+            def datagram_received(self, data, addr):
+                if outer.blocked:
+                    outer.dropped += 1
+                elif outer.client is not None:
+                    outer.transport.sendto(data, outer.client)
+
+        self.upstream, _ = await loop.create_datagram_endpoint(Up, remote_addr=self.sim_addr)
+        return self.transport.get_extra_info("sockname")[1]
+
+    def datagram_received(self, data, addr):
+        self.client = addr
+        self.upstream.sendto(data)
