@@ -3,10 +3,11 @@
 Run: python -m bench.bench_sitl [--quick] [--json]
 
 For each control rate (250, 500, 1000 Hz; quick: 250 and 500) and event loop (asyncio, uvloop;
-quick: the default one), a temporary deployment derived from config/sitl.yaml (free 127.0.0.1
-ports, telemetry requested at the control rate, a 1 m take-off into a hover, SIGTERM stops
-streaming) is flown. Once the service reports ACTIVE, the bench waits WARMUP_S, then measures
-over FLIGHT_S of flight:
+quick: the default one), a temporary deployment derived from config/sitl.yaml is flown: free
+127.0.0.1 ports, telemetry requested at the control rate, a 1 m take-off into a hover, SIGTERM
+stops streaming; only to shorten the hand-shake, the simulator's heartbeat runs at 10 Hz and
+setpoints stream 0.5 s before OFFBOARD. Once the service reports ACTIVE the bench waits WARMUP_S,
+then measures over 6 s of flight (quick: 2.5 s):
 
 - achieved rate and missed deadlines: from the flight log's tick times in that window;
 - tick lateness (how late each tick ran after its deadline) and state age (time since the state
@@ -16,7 +17,7 @@ over FLIGHT_S of flight:
 
 Baseline: the same service with its precise wait replaced by `await asyncio.sleep(deadline -
 now)` (NaiveSleepClock, standard asyncio loop) -- the naive loop, whose selector rounds every
-timeout up to whole milliseconds.
+timeout up to whole milliseconds; flown at every rate (quick: at 250 Hz only).
 """
 
 from __future__ import annotations
@@ -242,7 +243,7 @@ def run(quick: bool = False) -> dict:
     from hexa_offboard import eventloop
 
     rates = (250, 500) if quick else (250, 500, 1000)
-    flight_s = 3.0 if quick else 6.0
+    flight_s = 2.5 if quick else 6.0
     loops = (eventloop.resolve(None),) if quick else ("asyncio", "uvloop")
     if "uvloop" in loops and eventloop.resolve("auto") != "uvloop":
         loops = ("asyncio",)  # uvloop (extra `fast`) not installed
