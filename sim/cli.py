@@ -4,13 +4,13 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import os
 import signal
 import sys
 import time
 from dataclasses import replace
 
 from hexa_offboard.errors import ConfigError, HexaError
+from hexa_offboard.paths import default_config
 
 HELP = "run the MAVLink loopback simulator (a PX4-like flight-controller stand-in)"
 DESCRIPTION = """\
@@ -34,7 +34,7 @@ examples:
   python -m sim --lockstep --lockstep-step 0.004
 """
 
-DEFAULT_CONFIG = os.path.join("config", "sitl.yaml")
+DEFAULT_CONFIG = default_config("sitl.yaml")
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

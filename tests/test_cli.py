@@ -53,3 +53,17 @@ class _FixedParser:
 def test_python_dash_m_entry_point():
     proc = subprocess.run([sys.executable, "-m", "hexa_offboard", "--version"], capture_output=True, text=True, timeout=60)
     assert proc.returncode == 0 and "hexa-offboard" in proc.stdout
+
+
+def test_default_configs_resolve_from_any_directory(tmp_path, monkeypatch):
+    """Defaults point at the bundled config/ when the working directory has none."""
+    import os
+
+    from hexa_offboard.paths import default_config
+
+    monkeypatch.chdir(tmp_path)
+    for rel in ("sitl.yaml", os.path.join("simulate", "paper.yaml")):
+        path = default_config(rel)
+        assert os.path.isabs(path) and os.path.isfile(path)
+    proc = subprocess.run([sys.executable, "-m", "hexa_offboard", "check"], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 0, proc.stderr

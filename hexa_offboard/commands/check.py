@@ -7,6 +7,8 @@ import math
 
 import numpy as np
 
+from hexa_offboard.paths import default_config
+
 HELP = "validate a deployment YAML without connecting and print the pre-flight figures"
 DESCRIPTION = """\
 Read and validate a deployment (every key, every value, the airframe file), without touching the
@@ -33,7 +35,7 @@ MISSION_SAMPLE_HZ = 50.0
 
 
 def add_arguments(p) -> None:
-    p.add_argument("--config", default="config/sitl.yaml", help="deployment YAML (default: %(default)s)")
+    p.add_argument("--config", default=default_config("sitl.yaml"), help="deployment YAML (default: %(default)s)")
     p.add_argument("--json", action="store_true", help="print the figures as JSON")
 
 

@@ -14,6 +14,8 @@ import sys
 import threading
 import time
 
+from hexa_offboard.paths import default_config
+
 HELP = "fly the default mission against the loopback simulator and report how well it tracked"
 DESCRIPTION = """\
 Start the MAVLink loopback simulator (`python -m sim`) and the offboard service (`hexa-offboard
@@ -50,7 +52,7 @@ _SIM_LINK_RE = re.compile(r"companion ([\d.]+):(\d+) ->")
 
 
 def add_arguments(p) -> None:
-    p.add_argument("--config", default="config/sitl.yaml", help="deployment with a simulator section (default: %(default)s)")
+    p.add_argument("--config", default=default_config("sitl.yaml"), help="deployment with a simulator section (default: %(default)s)")
     p.add_argument("--duration", type=float, metavar="S", help="seconds of trajectory (overrides mission.trajectory.duration_s)")
     p.add_argument("--json", action="store_true", help="print the result as JSON (status to stderr)")
     p.add_argument("--log-dir", metavar="DIR", help="where the demo folder goes (default: the YAML's logging.dir)")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from hexa_offboard.paths import default_config
+
 HELP = "run the offboard control service against a flight controller (or the simulator)"
 DESCRIPTION = """\
 Connect to the flight controller named in the deployment YAML, wait for its heartbeat, request
@@ -28,7 +30,7 @@ examples:
 
 
 def add_arguments(p) -> None:
-    p.add_argument("--config", default="config/sitl.yaml", help="deployment YAML (default: %(default)s)")
+    p.add_argument("--config", default=default_config("sitl.yaml"), help="deployment YAML (default: %(default)s)")
     p.add_argument("--connection", metavar="STR", help="override link.connection (udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, DEVICE,BAUD)")
     p.add_argument("--log-dir", metavar="DIR", help="override logging.dir")
     p.add_argument("--rate", type=float, metavar="HZ", help="override control.rate_hz")

@@ -11,6 +11,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hexa_offboard.errors import ConfigError
+from hexa_offboard.paths import default_config
 
 HELP = "run the paper's Section V simulation offline (error function, error twist, wrench; plots)"
 DESCRIPTION = """\
@@ -34,7 +35,7 @@ examples:
   hexa-offboard simulate --config my.yaml --out runs/1
 """
 
-DEFAULT_CONFIG = os.path.join(os.path.dirname(__file__), "..", "..", "config", "simulate", "paper.yaml")
+DEFAULT_CONFIG = default_config(os.path.join("simulate", "paper.yaml"))
 
 
 def add_arguments(p) -> None:

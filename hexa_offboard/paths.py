@@ -1,0 +1,19 @@
+"""Where the bundled configuration lives, so defaults work from any working directory."""
+
+from __future__ import annotations
+
+import os
+
+# The repository's config/ folder (beside the package in a source checkout or editable install).
+BUNDLED_CONFIG_DIR = os.path.normpath(os.path.join(os.path.dirname(__file__), "..", "config"))
+
+
+def default_config(relative: str) -> str:
+    """`relative` (e.g. "sitl.yaml") under ./config if that exists, else the bundled copy.
+
+    The ./config form is kept when it exists so messages show the short path users typed.
+    """
+    local = os.path.join("config", relative)
+    if os.path.exists(local):
+        return local
+    return os.path.join(BUNDLED_CONFIG_DIR, relative)
