@@ -13,7 +13,9 @@ then measures over 6 s of flight (quick: 2.5 s):
 - tick lateness (how late each tick ran after its deadline) and state age (time since the state
   a command was computed from was received): p50 and p99 of the flight log's per-tick columns;
 - CPU of the service process: its /proc/PID/task/*/schedstat run time over the window, as a
-  percentage of one core (the simulator's is in the note: both share the machine's cores).
+  percentage of one core (the simulator's is in the note: both share the machine's cores), and
+  the time it was ready to run but waited for a core (schedstat's run-queue time): late ticks
+  on a busy machine show up there, not in the service's own timing.
 
 Baseline: the same service with its precise wait replaced by `await asyncio.sleep(deadline -
 now)` (NaiveSleepClock, standard asyncio loop) -- the naive loop, whose selector rounds every
@@ -122,21 +124,27 @@ def _free_udp_port() -> int:
         return sock.getsockname()[1]
 
 
-def cpu_seconds(pid: int) -> float:
-    """Run time of every thread of `pid` (ns resolution from schedstat; utime+stime otherwise)."""
-    total, found = 0.0, False
+def cpu_seconds(pid: int) -> tuple[float, float]:
+    """(run time, time runnable but waiting for a CPU) of every thread of `pid`, in seconds.
+
+    From schedstat (ns resolution); without it, utime+stime and an unknown (NaN) wait.
+    """
+    run = wait = 0.0
+    found = False
     for path in glob.glob(f"/proc/{pid}/task/*/schedstat"):
         try:
             with open(path) as fh:
-                total += int(fh.read().split()[0]) * 1e-9
+                fields = fh.read().split()
+            run += int(fields[0]) * 1e-9
+            wait += int(fields[1]) * 1e-9
             found = True
         except (OSError, ValueError, IndexError):
             pass
     if found:
-        return total
+        return run, wait
     with open(f"/proc/{pid}/stat") as fh:
         fields = fh.read().rsplit(")", 1)[1].split()
-    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK"), float("nan")
 
 
 def window_figures(log: dict, period: float, start: float, span: float) -> dict:
@@ -199,8 +207,9 @@ def fly(rate: float, flight_s: float, loop: str, naive: bool = False) -> dict:
         log = read_flight_log(os.path.join(run_dir, "flight.csv"))
         t_first = float(log["t_s"][np.argmax(log["mode"] == 4)])  # service time of the ACTIVE line
         fig = window_figures(log, 1.0 / rate, t_first + (w0 - t_active), w1 - w0)
-    fig["cpu_pct"] = 100.0 * (c1 - c0) / (w1 - w0)
-    fig["sim_cpu_pct"] = 100.0 * (s1 - s0) / (w1 - w0)
+    fig["cpu_pct"] = 100.0 * (c1[0] - c0[0]) / (w1 - w0)
+    fig["runqueue_ms_per_s"] = 1e3 * (c1[1] - c0[1]) / (w1 - w0)  # contention: ready, no free core
+    fig["sim_cpu_pct"] = 100.0 * (s1[0] - s0[0]) / (w1 - w0)
     return fig
 
 
@@ -236,7 +245,8 @@ def _entry(figs: dict, base: dict | None, metric: str) -> dict:
     if metric == "state_age":
         return {"median": figs["age_p50"], "p99": figs["age_p99"], "unit": "us", "baseline_median": b.get("age_p50")}
     return {"median": figs["cpu_pct"], "p99": None, "unit": "%core", "baseline_median": b.get("cpu_pct"),
-            "note": f"tick work p50 {figs['compute_p50']:.0f} us; simulator process {figs['sim_cpu_pct']:.0f} % of a core"}  # fmt: skip
+            "note": f"tick work p50 {figs['compute_p50']:.0f} us; simulator process {figs['sim_cpu_pct']:.0f} % of a core; "
+                    f"service waited {figs['runqueue_ms_per_s']:.0f} ms/s for a free core"}  # fmt: skip
 
 
 def run(quick: bool = False) -> dict:
