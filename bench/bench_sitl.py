@@ -12,6 +12,9 @@ then measures over 6 s of flight (quick: 2.5 s):
 - achieved rate and missed deadlines: from the flight log's tick times in that window;
 - tick lateness (how late each tick ran after its deadline) and state age (time since the state
   a command was computed from was received): p50 and p99 of the flight log's per-tick columns;
+- with two or more CPUs, the simulator runs pinned to the first and the service to the second
+  (a flight controller has its own processor; unpinned, the scheduler now and then queues the
+  service behind the simulator on one core, and alternate ticks run a millisecond late);
 - CPU of the service process: its /proc/PID/task/*/schedstat run time over the window, as a
   percentage of one core (the simulator's is in the note: both share the machine's cores), and
   the time it was ready to run but waited for a core (schedstat's run-queue time): late ticks
@@ -76,14 +79,22 @@ def write_deployment(folder: str, rate: float, hover_s: float) -> str:
     return path
 
 
-class _Child:
-    """A child process; its merged stdout/stderr lines go to a queue (and a short tail)."""
+def _cpus() -> list[int]:
+    try:
+        return sorted(os.sched_getaffinity(0))
+    except (AttributeError, OSError):
+        return []
 
-    def __init__(self, cmd: list[str]):
+
+class _Child:
+    """A child process (pinned to `cpu` if given); its merged stdout/stderr lines go to a queue."""
+
+    def __init__(self, cmd: list[str], cpu: int | None = None):
         env = dict(os.environ)
         env["PYTHONPATH"] = ROOT + (os.pathsep + env["PYTHONPATH"] if env.get("PYTHONPATH") else "")
         env["PYTHONUNBUFFERED"] = "1"
-        self.popen = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, cwd=ROOT)
+        pin = None if cpu is None else (lambda: os.sched_setaffinity(0, {cpu}))
+        self.popen = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, env=env, cwd=ROOT, preexec_fn=pin)
         self.lines: queue.Queue = queue.Queue()
         self.tail: list[str] = []
         threading.Thread(target=self._read, daemon=True).start()
@@ -184,8 +195,13 @@ def fly(rate: float, flight_s: float, loop: str, naive: bool = False) -> dict:
         else:
             service_cmd = [sys.executable, "-m", "hexa_offboard", "run", "--config", cfg, "--loop", loop]
         port = _free_udp_port()  # both processes start at once: each takes most of a second to import
-        service = _Child(service_cmd + ["--connection", f"udpin:127.0.0.1:{port}"])
-        sim = _Child([sys.executable, "-m", "sim", "--config", cfg, "--quiet", "--loop", "auto", "--send-to", f"companion=127.0.0.1:{port}"])
+        # The simulator stands in for a flight controller, which has a processor of its own: with
+        # two or more CPUs each process gets one, so a figure is the service's, not the
+        # scheduler's choice to queue it behind the simulator on a shared core.
+        cpus = _cpus()
+        sim_cpu, service_cpu = (cpus[0], cpus[1]) if len(cpus) >= 2 else (None, None)
+        service = _Child(service_cmd + ["--connection", f"udpin:127.0.0.1:{port}"], service_cpu)
+        sim = _Child([sys.executable, "-m", "sim", "--config", cfg, "--quiet", "--loop", "auto", "--send-to", f"companion=127.0.0.1:{port}"], sim_cpu)
         try:
             m = service.wait_for(_LISTEN_RE.search, 30.0)
             if m is None:
