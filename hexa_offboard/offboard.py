@@ -303,6 +303,7 @@ class OffboardService:
             self._event(rx_time, "info" if severity > 4 else "warning", f"flight controller says: {text}")
         elif kind == "fc_reboot":
             self._event(rx_time, "warning", "flight controller clock went back: it rebooted; held telemetry dropped")
+            self.machine.fc_reboot(rx_time)
         elif kind == "estimator_reset":
             self._event(rx_time, "warning", f"estimator reset (ODOMETRY reset_counter {ev.data.reset_counter})")
 

@@ -125,6 +125,8 @@ class ServiceMachine:
         self._interval_tries = 0
         self._interval_sent_at: float | None = None
         self._failsafe_happened = False
+        self._streaming_since: float | None = None  # idle setpoints streamed without a break since
+        self._noted_fc_armed = False
 
     # -- bookkeeping ----------------------------------------------------------------------
     @property
@@ -202,6 +204,15 @@ class ServiceMachine:
         else:
             self._go(now, Mode.INTERRUPTED, f"{name}: stopped streaming")
 
+    def fc_reboot(self, now: float) -> None:
+        """The flight controller's clock went back: it rebooted, and whatever we knew of it (armed,
+        mode, estimator origin) belongs to the old one. Flying: stop streaming at once (do not
+        wait for its heartbeat to say disarmed); before take-off: start over."""
+        if self.mode in FLYING:
+            self._go(now, Mode.FC_LOST, "flight controller rebooted (its clock went back): stopped streaming")
+        elif self.mode in HANDSHAKE:
+            self._go(now, Mode.WAIT_FC, "flight controller rebooted before take-off: waiting again")
+
     def fault(self, now: float, reason: str) -> None:
         """The shell hit an internal error: stop streaming and end the run."""
         self._go(now, Mode.FAULT, reason)
@@ -249,10 +260,20 @@ class ServiceMachine:
                 self._go(now, Mode.DONE, f"landing not complete after {cfg.land_timeout_s:g} s: stopped streaming", exit_code=1)
 
         mode = self.mode
-        if mode in (Mode.READY, Mode.OFFBOARD, Mode.ARMING):
+        if mode in HANDSHAKE and not self._armed:
             d.command = "idle"
-        elif mode in FLYING and fresh:
-            d.command = "track"
+            self._noted_fc_armed = False
+            if self._streaming_since is None:
+                self._streaming_since = now
+        else:
+            self._streaming_since = None
+            if mode in HANDSHAKE and not self._offboard and not self._noted_fc_armed:
+                # Zero setpoints to an armed flight controller cut its motors the moment anything
+                # switches it to OFFBOARD: the idle stream is for a disarmed one only.
+                self._note(now, "warning", f"flight controller armed in {self._fc_mode or 'another mode'}: no setpoints and no OFFBOARD request until it disarms")
+                self._noted_fc_armed = True
+            elif mode in FLYING and fresh:
+                d.command = "track"
         d.begin_mission, self._pending_begin_mission = self._pending_begin_mission, False
         d.begin_landing, self._pending_begin_landing = self._pending_begin_landing, False
         if d.begin_landing and self.mode not in FLYING:
@@ -298,8 +319,9 @@ class ServiceMachine:
                     self._note(now, "info", "in OFFBOARD, waiting for the pilot to arm")
                     self._next_retry = now
             elif cfg.auto_offboard:
-                if now - self.mode_since >= cfg.stream_before_offboard_s:
-                    self._go(now, Mode.OFFBOARD, f"setpoints streamed for {now - self.mode_since:.2f} s; asking for OFFBOARD")
+                streamed = -math.inf if self._streaming_since is None else now - self._streaming_since
+                if streamed >= cfg.stream_before_offboard_s:
+                    self._go(now, Mode.OFFBOARD, f"setpoints streamed for {streamed:.2f} s; asking for OFFBOARD")
             elif now - self._next_retry > 10.0:
                 self._note(now, "info", "streaming idle setpoints; waiting for the pilot to switch to OFFBOARD and arm")
                 self._next_retry = now
@@ -312,7 +334,7 @@ class ServiceMachine:
                     self._next_retry = now
             elif now - self.mode_since > cfg.handshake_timeout_s:
                 self._go(now, Mode.HANDSHAKE_FAILED, f"OFFBOARD not confirmed within {cfg.handshake_timeout_s:g} s")
-            elif now - self._next_retry >= cfg.handshake_retry_s:
+            elif now - self._next_retry >= cfg.handshake_retry_s and not self._armed:
                 d.requests.append(("offboard",))
                 self._next_retry = now
         if self.mode == Mode.ARMING:

@@ -115,13 +115,17 @@ def never_stale(log, max_age_s):
 
 
 class DropoutProxy(asyncio.DatagramProtocol):
-    """Service <-> proxy <-> simulator; `blocked` drops the simulator -> service direction."""
+    """Service <-> proxy <-> simulator; `blocked` drops the simulator -> service direction.
+    `delivered` counts the datagrams handed to the service (forwarded or `inject`ed);
+    `on_service_datagram(data)`, if set, sees each datagram the service sends."""
 
     def __init__(self, sim_addr):
         self.sim_addr = sim_addr
         self.client = None
         self.blocked = False
         self.dropped = 0
+        self.delivered = 0
+        self.on_service_datagram = None
         self.transport = None
         self.upstream = None
 
@@ -136,10 +140,18 @@ class DropoutProxy(asyncio.DatagramProtocol):
                     outer.dropped += 1
                 elif outer.client is not None:
                     outer.transport.sendto(data, outer.client)
+                    outer.delivered += 1
 
         self.upstream, _ = await loop.create_datagram_endpoint(Up, remote_addr=self.sim_addr)
         return self.transport.get_extra_info("sockname")[1]
 
     def datagram_received(self, data, addr):
         self.client = addr
+        if self.on_service_datagram is not None:
+            self.on_service_datagram(data)
         self.upstream.sendto(data)
+
+    def inject(self, data):
+        """A datagram to the service from the simulator's side of the path."""
+        self.transport.sendto(data, self.client)
+        self.delivered += 1
