@@ -20,16 +20,14 @@ split into those the box can meet exactly (feasible) and those it cannot (satura
 
 from __future__ import annotations
 
-import argparse
 import itertools
-import json
 import math
 import time
 
 import numpy as np
 from scipy.optimize import lsq_linear
 
-from bench.timing import summary_us, time_calls
+from bench.timing import bench_main, summary_us, time_calls
 from hexa_offboard.airframe import Airframe, Rotor, load_airframe
 from hexa_offboard.allocation import Allocator
 from hexa_offboard.motors import MotorMap
@@ -150,22 +148,7 @@ def run(quick: bool = False) -> dict:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--quick", action="store_true")
-    p.add_argument("--json", action="store_true")
-    args = p.parse_args()
-    res = run(args.quick)
-    if args.json:
-        print(json.dumps(res, indent=2))
-        return
-    print("command: python -m bench.bench_allocation" + (" --quick" if args.quick else ""))
-    print(f"{'benchmark':46s} {'median':>9s} {'p99':>9s} {'unit':>5s} {'baseline':>9s} {'ratio':>7s}")
-    for name, r in res.items():
-        base = r.get("baseline_median")
-        p99 = f"{r['p99']:9.2f}" if r.get("p99") is not None else f"{'-':>9s}"
-        ratio = f"{base / r['median']:6.1f}x" if base else f"{'-':>7s}"
-        b = f"{base:9.2f}" if base else f"{'-':>9s}"
-        print(f"{name:46s} {r['median']:9.2f} {p99} {r['unit']:>5s} {b} {ratio}")
+    bench_main("bench.bench_allocation", run, __doc__)
 
 
 if __name__ == "__main__":

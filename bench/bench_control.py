@@ -10,13 +10,11 @@ closed loop with those three; it is timed over a shorter span and scaled to the 
 
 from __future__ import annotations
 
-import argparse
-import json
 import time
 
 import numpy as np
 
-from bench.timing import summary_us, time_calls
+from bench.timing import bench_main, summary_us, time_calls
 from hexa_offboard import control_reference
 from hexa_offboard.control import GeometricController, Gains
 from hexa_offboard.dynamics import RigidBody, RigidBodyState, step_numpy
@@ -92,21 +90,7 @@ def run(quick: bool = False) -> dict:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--quick", action="store_true")
-    p.add_argument("--json", action="store_true")
-    args = p.parse_args()
-    res = run(args.quick)
-    if args.json:
-        print(json.dumps(res, indent=2))
-        return
-    print("command: python -m bench.bench_control" + (" --quick" if args.quick else ""))
-    for name, r in res.items():
-        ratio = r["baseline_median"] / r["median"]
-        u = r["unit"]
-        print(f"{name:34s} median {r['median']:9.3f} {u}  p99 {r['p99']:9.3f} {u}  baseline {r['baseline_median']:9.3f} {u}  ({ratio:.1f}x)")
-        if r.get("note"):
-            print(f"    {r['note']}")
+    bench_main("bench.bench_control", run, __doc__)
 
 
 if __name__ == "__main__":

@@ -11,9 +11,7 @@ write it. Both give the same surfaces (the largest difference is printed).
 
 from __future__ import annotations
 
-import argparse
 import itertools
-import json
 import math
 import time
 
@@ -21,6 +19,7 @@ import numpy as np
 
 from hexa_offboard import design
 from hexa_offboard.se3 import rot_x, rot_y, rot_z
+from bench.timing import bench_main
 
 CASES = (1.0, 0.0, 0.5)
 PAIRS = np.array(list(itertools.combinations(range(6), 2)))
@@ -99,21 +98,7 @@ def run(quick: bool = False) -> dict:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--quick", action="store_true", help="fewer repeats")
-    p.add_argument("--json", action="store_true")
-    args = p.parse_args()
-    res = run(args.quick)
-    if args.json:
-        print(json.dumps(res, indent=2))
-        return
-    print("command: python -m bench.bench_design" + (" --quick" if args.quick else ""))
-    for name, r in res.items():
-        line = f"{name:32s} median {r['median'] * 1e3:8.1f} ms"
-        if r["baseline_median"]:
-            line += f"   baseline {r['baseline_median'] * 1e3:8.1f} ms   ({r['baseline_median'] / r['median']:.0f}x)"
-        print(line)
-        print(f"    {r['note']}")
+    bench_main("bench.bench_design", run, __doc__)
 
 
 if __name__ == "__main__":

@@ -10,12 +10,10 @@ object that is reused and only has its fields updated.
 
 from __future__ import annotations
 
-import argparse
-import json
 
 from pymavlink.dialects.v20 import common as mavlink2
 
-from bench.timing import summary_us, time_calls
+from bench.timing import bench_main, summary_us, time_calls
 
 
 def _parse_datagram_fixture():
@@ -63,18 +61,7 @@ def run(quick: bool = False) -> dict:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--quick", action="store_true")
-    p.add_argument("--json", action="store_true")
-    args = p.parse_args()
-    res = run(args.quick)
-    if args.json:
-        print(json.dumps(res, indent=2))
-        return
-    print("command: python -m bench.bench_mavlink" + (" --quick" if args.quick else ""))
-    for name, r in res.items():
-        ratio = r["baseline_median"] / r["median"]
-        print(f"{name:45s} median {r['median']:7.2f} us  p99 {r['p99']:7.2f} us  baseline {r['baseline_median']:7.2f} us  ({ratio:.1f}x)")
+    bench_main("bench.bench_mavlink", run, __doc__)
 
 
 if __name__ == "__main__":

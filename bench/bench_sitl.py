@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import argparse
 import glob
-import json
 import os
 import queue
 import re
@@ -42,6 +41,7 @@ import threading
 import time
 
 import numpy as np
+from bench.timing import bench_main
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 SITL_YAML = os.path.join(ROOT, "config", "sitl.yaml")
@@ -287,21 +287,7 @@ def main(argv=None) -> None:
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["--naive-service"]:
         sys.exit(_naive_service(argv[1:]))
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--quick", action="store_true")
-    p.add_argument("--json", action="store_true")
-    args = p.parse_args(argv)
-    res = run(args.quick)
-    if args.json:
-        print(json.dumps(res, indent=2))
-        return
-    print("command: python -m bench.bench_sitl" + (" --quick" if args.quick else ""))
-    for name, r in res.items():
-        p99 = "-" if r["p99"] is None else f"{r['p99']:.0f}"
-        base = "-" if r["baseline_median"] is None else f"{r['baseline_median']:.1f}"
-        print(f"{name:34s} median {r['median']:9.1f} {r['unit']:5s} p99 {p99:>7s}  baseline {base:>8s}")
-        if r.get("note"):
-            print(f"    {r['note']}")
+    bench_main("bench.bench_sitl", run, __doc__, argv)
 
 
 if __name__ == "__main__":

@@ -18,14 +18,12 @@ whose allocation saturates are left out, so every allocation is exact, as in nor
 
 from __future__ import annotations
 
-import argparse
-import json
 import os
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from bench.timing import summary_us, time_calls
+from bench.timing import bench_main, summary_us, time_calls
 from hexa_offboard import control_reference
 from hexa_offboard.config import load_deployment
 from hexa_offboard.control import Reference
@@ -121,20 +119,7 @@ def run(quick: bool = False) -> dict:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--quick", action="store_true")
-    p.add_argument("--json", action="store_true")
-    args = p.parse_args()
-    res = run(args.quick)
-    if args.json:
-        print(json.dumps(res, indent=2))
-        return
-    print("command: python -m bench.bench_tick" + (" --quick" if args.quick else ""))
-    for name, r in res.items():
-        ratio = r["baseline_median"] / r["median"]
-        print(f"{name:24s} median {r['median']:8.2f} us  p99 {r['p99']:8.2f} us  baseline {r['baseline_median']:8.2f} us  ({ratio:.1f}x)")
-        if r.get("note"):
-            print(f"    {r['note']}")
+    bench_main("bench.bench_tick", run, __doc__)
 
 
 if __name__ == "__main__":

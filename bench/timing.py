@@ -43,3 +43,44 @@ def summary_us(samples_s: np.ndarray, baseline_s: np.ndarray | None = None) -> d
     if baseline_s is not None:
         out["baseline_median"] = float(np.median(baseline_s) * 1e6)
     return out
+
+
+def _fmt(v) -> str:
+    if v is None:
+        return "-"
+    if abs(v) >= 100:
+        return f"{v:.0f}"
+    return f"{v:.3g}"
+
+
+def format_table(results: dict) -> str:
+    """One row per benchmark: median, p99, unit, baseline median and the speed-up ratio."""
+    lines = [f"{'benchmark':48s} {'median':>9s} {'p99':>9s} {'unit':>6s} {'baseline':>9s} {'ratio':>7s}"]
+    for key, r in results.items():
+        base = r.get("baseline_median")
+        ratio = "-"
+        if base and r.get("median"):
+            ratio = f"{(r['median'] / base) if r.get('higher_is_better') else (base / r['median']):.1f}x"
+        lines.append(
+            f"{key:48s} {_fmt(r.get('median')):>9s} {_fmt(r.get('p99')):>9s} {r.get('unit', ''):>6s} {_fmt(base):>9s} {ratio:>7s}"
+        )
+        if r.get("note"):
+            lines.append(f"    {r['note']}")
+    return "\n".join(lines)
+
+
+def bench_main(module: str, run, doc: str | None, argv=None) -> None:
+    """The `python -m bench.X [--quick] [--json]` entry point shared by every benchmark module."""
+    import argparse
+    import json
+
+    p = argparse.ArgumentParser(prog=f"python -m {module}", description=doc, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--quick", action="store_true", help="fewer samples and shorter runs")
+    p.add_argument("--json", action="store_true", help="print one JSON object keyed by benchmark name")
+    args = p.parse_args(argv)
+    res = run(args.quick)
+    if args.json:
+        print(json.dumps(res, indent=2))
+        return
+    print(f"command: python -m {module}" + (" --quick" if args.quick else ""))
+    print(format_table(res))

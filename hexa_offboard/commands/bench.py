@@ -9,6 +9,8 @@ import platform
 import sys
 import time
 
+from bench.timing import format_table
+
 HELP = "measure controller, allocation, MAVLink, simulation and closed-loop performance"
 DESCRIPTION = """\
 Run the benchmarks in bench/ and print one table: each figure beside its baseline (a plain numpy
@@ -45,14 +47,6 @@ def add_arguments(p) -> None:
     p.add_argument(
         "--only", nargs="+", metavar="SUITE", choices=[s for s, _ in SUITES], help="run only these suites"
     )
-
-
-def _fmt(v) -> str:
-    if v is None:
-        return "-"
-    if abs(v) >= 100:
-        return f"{v:.0f}"
-    return f"{v:.3g}"
 
 
 def _cpu_model() -> str:
@@ -106,15 +100,7 @@ def run(args) -> int:
     print(f"command: {cmd}")
     print(f"machine: {_cpu_model()}, {os.cpu_count()} cores, Python {platform.python_version()}, numpy {_numpy_version()}, {platform.platform()}")
     print(f"load average at the start: {load0}; at the end: {_loadavg()}")
-    print(f"{'benchmark':48s} {'median':>9s} {'p99':>9s} {'unit':>6s} {'baseline':>9s} {'ratio':>7s}")
-    for key, r in results.items():
-        base = r.get("baseline_median")
-        ratio = "-"
-        if base and r.get("median"):
-            ratio = f"{(r['median'] / base) if r.get('higher_is_better') else (base / r['median']):.1f}x"
-        print(f"{key:48s} {_fmt(r.get('median')):>9s} {_fmt(r.get('p99')):>9s} {r.get('unit', ''):>6s} {_fmt(base):>9s} {ratio:>7s}")
-        if r.get("note"):
-            print(f"    {r['note']}")
+    print(format_table(results))
     if skipped:
         print(f"not in this build: {', '.join(skipped)}")
     print(f"total {elapsed:.1f} s")
