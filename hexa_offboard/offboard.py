@@ -398,6 +398,7 @@ class OffboardService:
                 if self.events is not None:
                     self.events.write(traceback.format_exc())
                 machine.fault(now, f"internal error: {exc!r}; stopped streaming")
+                self._log_fault_row()
             if now >= next_hb:
                 self.signing.advance_clock(time.time())
                 status = MAV_STATE_ACTIVE if machine.mode in FLYING else MAV_STATE_STANDBY
@@ -468,6 +469,18 @@ class OffboardService:
         row[-4] = 1.0 if sent else 0.0
         if self.flight_log is not None:
             self.flight_log.write(row)
+
+    def _log_fault_row(self) -> None:
+        """The faulting tick's row, as far as the tick got: the flight log still ends at the last
+        tick (the row is written last in _tick, so it is missing exactly when the tick raised)."""
+        if self.flight_log is None:
+            return
+        row = self._row
+        row[1], row[-4] = int(self.machine.mode), 0.0
+        try:
+            self.flight_log.write(row)
+        except (OSError, ValueError, TypeError):  # the log itself is what failed
+            pass
 
     def _track(self, now, state, row) -> bool:
         R = state.R

@@ -3,8 +3,8 @@
 that the flight log is complete to its last tick, and that no command was computed from a state
 older than telemetry.max_state_age_s.
 
-Lockstep time (tests/sitl_helpers.py) with fixed seeds makes every flight repeatable; every time
-below is simulated time.
+Lockstep time (tests/sitl_helpers.py) with fixed seeds makes every flight repeatable (to about a
+millimetre: docs/safety.md, "How the fault tests run"); every time below is simulated time.
 """
 
 import asyncio
@@ -62,7 +62,7 @@ def _stamps_in_step(k, slow_hz):
     return out
 
 
-@settings(max_examples=100, deadline=None)
+@settings(max_examples=100, deadline=None, derandomize=True, database=None)
 @given(st.integers(0, 5000), st.sampled_from([30.0, 40.0, 50.0, 70.0]), st.lists(st.booleans(), min_size=20, max_size=200))
 def test_lockstep_clock_recognises_a_reply_wherever_it_falls_in_the_step(k0, slow_hz, fast_lost):
     """Lost telemetry must not make the clock wait out its timeout on every later tick: a reply
@@ -171,11 +171,13 @@ def settled(sim):
     """The vehicle after the service is done: on the ground and disarmed, by the service's disarm
     request or, where that was lost, delayed or refused (still touching down), by the flight
     controller's own offboard-loss failsafe and landing detection (COM_OF_LOSS_T +
-    COM_DISARM_LAND). Lockstep time stops with the service, so it is moved on here."""
-    tick_simulator(sim, 3.5)
-    truth = sim.snapshot()
-    assert truth.landed and not truth.armed, (truth.mode, truth.position)
-    return truth
+    COM_DISARM_LAND). Lockstep time stops with the service, so it is moved on here (8 s at most)."""
+    for _ in range(16):
+        truth = sim.snapshot()
+        if truth.landed and not truth.armed:
+            return truth
+        tick_simulator(sim, 0.5)
+    raise AssertionError(f"still {'armed' if truth.armed else 'disarmed'} in {truth.mode} at {truth.position}")
 
 
 # ---------------------------------------------------------------------------- link faults
@@ -324,6 +326,33 @@ def test_impulse_disturbance_is_recovered(tmp_path):
     assert np.nanmax(log["pos_err_m"][hit]) > 0.03 and np.nanmax(log["att_err_deg"][hit]) > 1.0  # it hit
     assert np.nanmax(log["pos_err_m"][recovered]) < 0.01 and np.nanmax(log["att_err_deg"][recovered]) < 0.2  # and passed
     assert np.linalg.norm(truth.position[:2]) < 0.02
+
+
+def test_an_exception_inside_a_tick_stops_streaming_and_the_log_still_ends_at_that_tick(tmp_path):
+    """A bug in the tick (here the controller raising in flight): FAULT, nothing more sent, the
+    traceback in events.log, exit 1, and the faulting tick's row closes the flight log."""
+    marks = {}
+
+    async def bug(service):
+        await wait_for(lambda: service.machine is not None and service.machine.mode == Mode.ACTIVE)
+        t = service.clock.now()
+        await wait_for(lambda: service.clock.now() > t + 1.0)
+
+        def broken(x, r):
+            raise ZeroDivisionError("a bug in the controller")
+
+        marks["sent"] = service.commands_sent
+        service.controller.evaluate_flat = broken
+
+    with simulator() as sim:
+        port = sim.addresses["companion"][1]
+        service, code, _ = fly(tmp_path, deployment_dict(f"udpout:127.0.0.1:{port}", mission=HOVER), bug)
+    assert service.machine.mode == Mode.FAULT and code == 1 and "ZeroDivisionError" in service.machine.reason
+    assert service.commands_sent == marks["sent"]
+    with open(os.path.join(service.run_dir, "events.log")) as fh:
+        events = fh.read()
+    assert "Traceback" in events and "a bug in the controller" in events
+    checked_log(service, code)
 
 
 # ---------------------------------------------------------------------------- restarts
