@@ -532,10 +532,14 @@ def test_a_flood_of_bad_datagrams_into_the_service_changes_nothing_in_flight(tmp
     assert calm_code == code == 0 and flooded.machine.mode == Mode.DONE, flooded.machine.reason
     a, b = checked_log(calm, calm_code), checked_log(flooded, code)
     assert len(a["t_s"]) == len(b["t_s"])
-    # Lockstep flights repeat to about a millimetre (a tick may read a reply burst before its
-    # last datagram has arrived): the flood must not make more of a difference than that.
+    # Lockstep flights repeat to about a millimetre, except on the odd tick that reads a reply
+    # burst before its last datagram has arrived and so logs a state one step older (seen under
+    # CPU load, in either run): the flood must not make the flights differ more than that.
     for name in ("p_n_m", "p_e_m", "p_d_m", "pos_err_m"):
-        np.testing.assert_allclose(b[name], a[name], rtol=0, atol=0.005, equal_nan=True, err_msg=name)
+        assert np.array_equal(np.isnan(a[name]), np.isnan(b[name])), name
+        diff = np.abs(np.nan_to_num(b[name] - a[name]))
+        assert np.median(diff) < 0.001 and np.mean(diff > 0.005) < 0.01 and diff.max() < 0.05, name
+    assert np.nanmax(b["pos_err_m"]) <= np.nanmax(a["pos_err_m"]) + 0.005
     ma, mb = flight_metrics(a), flight_metrics(b)
     assert mb["tracked_ticks"] == ma["tracked_ticks"] and abs(mb["position_rms_m"] - ma["position_rms_m"]) < 0.001
     assert flooded.skipped_stale == calm.skipped_stale == 0 and flooded.commands_sent == calm.commands_sent
