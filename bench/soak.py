@@ -19,7 +19,9 @@ tick lateness p50/p99/max, state age p50/p99, compute p50, every receive-path an
 rejection counter; from the simulator's last status line: datagrams in/out, lost, malformed.
 Baseline for the memory slope: none is needed -- a process without leaks has slope ~0 once
 warm; the figures are the claim. With two or more CPUs the simulator is pinned to the first
-and the service to the second (a flight controller has a processor of its own).
+and the service to the second (a flight controller has a processor of its own); the 1-min load
+average (/proc/loadavg) is sampled with the memory, since other work on the machine shows up as
+missed deadlines.
 """
 
 from __future__ import annotations
@@ -72,6 +74,14 @@ def write_deployment(folder: str, minutes: float, rate: float, seed: int) -> str
     with open(path, "w") as fh:
         yaml.safe_dump(data, fh)
     return path
+
+
+def load_average() -> float | None:
+    try:
+        with open("/proc/loadavg") as fh:
+            return float(fh.read().split()[0])
+    except (OSError, ValueError, IndexError):
+        return None
 
 
 def rss_kb(pid: int) -> int | None:
@@ -188,6 +198,7 @@ def run(minutes: float, rate: float, seed: int, log_dir: str | None, say) -> dic
         t_active = time.monotonic()
         say(f"hexa-offboard soak: flying {minutes:g} min at {rate:g} Hz; faults: {LOSS:.0%} loss, {LATENCY_S * 1e3:g} ms + {JITTER_S * 1e3:g} ms jitter each way, a {CUT_S:g} s cut every {CUT_EVERY_S:g} s; logs in {folder}")
         samples = {"service": [], "simulator": []}
+        loads = []
         next_sample = next_cut = t_active
         cuts = 0
         while service.popen.poll() is None:
@@ -197,6 +208,7 @@ def run(minutes: float, rate: float, seed: int, log_dir: str | None, say) -> dic
                 if flying:
                     samples["service"].append((now - t_active, rss_kb(service.popen.pid)))
                     samples["simulator"].append((now - t_active, rss_kb(sim.popen.pid)))
+                    loads.append(load_average())
                 next_sample += SAMPLE_S
             if now >= next_cut + CUT_EVERY_S and not any("-> LANDING" in line for line in service.lines):
                 next_cut += CUT_EVERY_S
@@ -229,6 +241,8 @@ def run(minutes: float, rate: float, seed: int, log_dir: str | None, say) -> dic
         "rate_hz": rate,
         "flown_s": elapsed,
         "pinned": pinned,
+        "cpus": os.cpu_count(),
+        "load_average": {"mean": float(np.mean(known)) if (known := [x for x in loads if x is not None]) else None, "max": max(known) if known else None},
         "cuts": cuts,
         "exit_code": service.popen.returncode,
         "final_mode": summary["final_mode"],
@@ -252,7 +266,10 @@ def run(minutes: float, rate: float, seed: int, log_dir: str | None, say) -> dic
 
 def report(r: dict) -> str:
     lines = [f"hexa-offboard soak: {r['command']}"]
-    lines.append(f"  flown {r['flown_s'] / 60:.1f} min, {r['cuts']} telemetry cuts, ended {r['final_mode']} (exit {r['exit_code']}): {r['reason']}; pinned: {r['pinned']}")
+    load = r["load_average"]
+    lines.append(f"  flown {r['flown_s'] / 60:.1f} min, {r['cuts']} telemetry cuts, ended {r['final_mode']} (exit {r['exit_code']}): {r['reason']}")
+    if load["mean"] is not None:
+        lines.append(f"  machine: {r['cpus']} CPUs, 1-min load average {load['mean']:.2f} mean, {load['max']:.2f} max while flying; simulator and service pinned to a CPU each: {r['pinned']}")
     for name, m in r["memory"].items():
         if m:
             lines.append(
