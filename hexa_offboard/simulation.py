@@ -151,3 +151,18 @@ def simulate(
         extras={key: np.array(v) for key, v in extras.items()},
         wall_time_s=wall,
     )
+
+
+class StateTap:
+    """The controller, remembering the last flat state it was given (for the wrench map)."""
+
+    def __init__(self, controller):
+        self.controller = controller
+        self.x = None
+
+    def evaluate_flat(self, x, r):
+        self.x = x
+        return self.controller.evaluate_flat(x, r)
+
+    def __getattr__(self, name):
+        return getattr(self.controller, name)

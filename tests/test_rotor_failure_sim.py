@@ -21,7 +21,7 @@ from hexa_offboard.control import Gains, GeometricController
 from hexa_offboard.dynamics import RigidBody, RigidBodyState
 from hexa_offboard.motors import MotorMap
 from hexa_offboard.se3 import exp_so3, log_so3
-from hexa_offboard.simulation import Impulse, simulate
+from hexa_offboard.simulation import Impulse, StateTap, simulate
 from hexa_offboard.trajectory import Hover
 
 AF = load_airframe("config/airframes/tilted_hex_1p5kg.yaml")
@@ -34,21 +34,9 @@ DT = 0.002
 GAINS = Gains(kp1=2.0, kp2=6.0, kd=np.diag([0.3, 0.3, 0.3, 4.0, 4.0, 4.0]))
 
 
-class _SeesState:
-    """Controller wrapper that keeps the last state, for the gravity priority force."""
-
-    def __init__(self, controller):
-        self.controller = controller
-        self.x = None
-
-    def evaluate_flat(self, x, r):
-        self.x = x
-        return self.controller.evaluate_flat(x, r)
-
-
 def fly(R_ref, duration, fail=True, inform=True, impulses=()):
     body = RigidBody(AF.mass, AF.inertia, G)
-    ctrl = _SeesState(GeometricController(GAINS, AF.mass, AF.inertia, G))
+    ctrl = StateTap(GeometricController(GAINS, AF.mass, AF.inertia, G))
     alloc = Allocator.from_airframe(AF)
     motors = MotorMap.from_airframe(AF)
     M = AF.effectiveness

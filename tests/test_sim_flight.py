@@ -11,21 +11,10 @@ import pytest
 from pymavlink.dialects.v20 import common as mav
 
 from hexa_offboard.motors import MotorMap
-from sim import SimulatorThread
 from sim.autopilot import decode_custom_mode
-from sim.client import MavClient, loopback_config
+from conftest import LOCKSTEP_STEP
 
-STEP = 0.01
-
-
-@pytest.fixture
-def link():
-    client = MavClient()
-    handle = SimulatorThread(loopback_config(client.port, lockstep_step=STEP)).start()
-    client.connect(handle.addresses["companion"])
-    yield client, handle
-    handle.stop()
-    client.close()
+STEP = LOCKSTEP_STEP
 
 
 def stream(client, seconds, setpoint):

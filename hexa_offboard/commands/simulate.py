@@ -108,7 +108,7 @@ def load_setup(path: str, duration=None, dt=None) -> SimulationSetup:
     from hexa_offboard.airframe import load_airframe
     from hexa_offboard.control import GeometricController, gains_from_section
     from hexa_offboard.dynamics import RigidBody, RigidBodyState
-    from hexa_offboard.simulation import Impulse
+    from hexa_offboard.simulation import Impulse, StateTap
     from hexa_offboard.yamlcheck import Section
 
     sec = Section.load(path)
@@ -163,21 +163,6 @@ def load_setup(path: str, duration=None, dt=None) -> SimulationSetup:
         controller = StateTap(controller)  # the allocator's gravity priority needs the attitude
         wrench_map = allocation_wrench_map(airframe, C, gravity, controller)
     return SimulationSetup(body, controller, trajectory, initial, tuple(impulses), dt, duration, fraction, wrench_map, path)
-
-
-class StateTap:
-    """The controller, remembering the last flat state it was given (for the wrench map)."""
-
-    def __init__(self, controller):
-        self.controller = controller
-        self.x = None
-
-    def evaluate_flat(self, x, r):
-        self.x = x
-        return self.controller.evaluate_flat(x, r)
-
-    def __getattr__(self, name):
-        return getattr(self.controller, name)
 
 
 def allocation_wrench_map(airframe, C, gravity=None, tap=None):
