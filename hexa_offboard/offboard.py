@@ -42,6 +42,7 @@ from hexa_offboard.stats import Histogram
 from hexa_offboard.step import ControlStep
 from hexa_offboard.verdict import FlightJudge, Limits
 
+MSG_ID_SYSTEM_TIME = 2  # the lockstep simulator's step marker (sim/server.py)
 COARSE_MARGIN_S = 0.0012
 SPIN_MARGIN_S = 0.00008
 MAV_STATE_STANDBY = 3
@@ -132,6 +133,7 @@ class LockstepClock:
     """
 
     REPLY_TIMEOUT_S = 0.01
+    MARKER_TIMEOUT_S = 2.0  # a simulator that sends step markers but stops: give it this once
     pulse = True
     one_datagram_per_tick = True  # the service coalesces a tick's packets: one tick, one step
 
@@ -144,6 +146,13 @@ class LockstepClock:
         self._stamp = -math.inf  # step index of the latest telemetry stamp
         self._event = None
         self._sock = None
+        # Step markers (sim/server.py): the simulator's time at the end of each step it took on one
+        # of our datagrams. The first one anchors the mapping (its step answers the datagram we
+        # had just sent); the step of our n-th datagram then ends at t_a + (n - n_a) step, so a
+        # lost or late marker can never be taken for the one we wait for.
+        self._marker_anchor = None  # (t_a, n_a)
+        self._marker_t = -math.inf  # the latest marker's time
+        self._marker_silent = False  # a marker wait timed out: short waits until one comes again
 
     def now(self) -> float:
         return (self._n + self._idle) * self.step
@@ -168,7 +177,21 @@ class LockstepClock:
         if self._event is not None and self._caught_up():
             self._event.set()
 
+    def on_step_marker(self, t: float) -> None:
+        """The simulator finished a step (ending at simulated time t) and sent all it produced."""
+        if self._marker_anchor is None:
+            self._marker_anchor = (t, self._n)
+        self._marker_t = max(self._marker_t, t)
+        if self._event is not None and self._caught_up():
+            self._event.set()
+
     def _caught_up(self) -> bool:
+        if self._marker_anchor is not None:  # step markers: exact, whatever the machine's load
+            t_a, n_a = self._marker_anchor
+            caught = self._marker_t >= t_a + (self._n - n_a - 0.5) * self.step
+            if caught:
+                self._marker_silent = False
+            return caught
         if self._k0 == -math.inf:  # no telemetry yet: wait for the first answer
             return False
         return self._stamp >= self._k0 + self._n - 1
@@ -183,10 +206,14 @@ class LockstepClock:
         self._n_at_wait = self._n
         if not self._caught_up():
             self._event.clear()
+            # With markers the wait is for the step's end, not for a guess at it: long, unless
+            # the markers have stopped (then ticks go on at the short timeout until one returns).
+            markers = self._marker_anchor is not None
+            timeout = self.MARKER_TIMEOUT_S if markers and not self._marker_silent else self.REPLY_TIMEOUT_S
             try:
-                await asyncio.wait_for(self._event.wait(), self.REPLY_TIMEOUT_S)
+                await asyncio.wait_for(self._event.wait(), timeout)
             except asyncio.TimeoutError:
-                pass
+                self._marker_silent = markers  # a cut, or the simulator is gone
         # the answer is a burst of datagrams: read all that have arrived before ticking
         for _ in range(100):
             if self._sock is None or not select.select([self._sock], [], [], 0)[0]:
@@ -206,6 +233,7 @@ class OffboardService:
         self._pulse = getattr(self.clock, "pulse", False)
         self._on_send = getattr(self.clock, "on_send", None)
         self._on_receive = getattr(self.clock, "on_receive", None)
+        self._on_step_marker = getattr(self.clock, "on_step_marker", None)  # lockstep only
         # Lockstep: every datagram is a simulator step, so a tick's packets (command, heartbeat,
         # requests) go out as one datagram; otherwise a heartbeat tick would cost two steps and
         # the service would fall a step behind its own schedule once a second.
@@ -301,6 +329,10 @@ class OffboardService:
             self._on_receive()
 
     def _on_message(self, msg, addr, rx_time: float) -> None:
+        if self._on_step_marker is not None and msg.get_msgId() == MSG_ID_SYSTEM_TIME and msg.time_unix_usec == 0:
+            if msg.get_srcSystem() == self.decoder.fc_system_id and msg.get_srcComponent() == self.decoder.fc_component_id:
+                self._on_step_marker(msg.time_boot_ms * 1e-3)
+                return
         ev = self.decoder.handle(msg, rx_time)
         if ev is None:
             return

@@ -35,6 +35,7 @@ class MavClient:
         self.signing = apply_signing(self.mav, signing or SigningConfig(), time.time())
         self.peer: tuple | None = None
         self.received: list = []  # every message parsed so far, in arrival order
+        self.step_markers = 0  # lockstep step markers seen (sim/server.py), kept out of `received`
         self._ts = 0
 
     @property
@@ -85,8 +86,11 @@ class MavClient:
             if not ready:
                 break
             data, _ = self.sock.recvfrom(65536)
-            msgs = self.mav.parse_buffer(data) or []
-            out.extend(m for m in msgs if m.get_type() != "BAD_DATA")
+            for m in self.mav.parse_buffer(data) or []:
+                if m.get_type() == "SYSTEM_TIME" and m.time_unix_usec == 0:
+                    self.step_markers += 1  # the lockstep simulator's step marker: not traffic
+                elif m.get_type() != "BAD_DATA":
+                    out.append(m)
         self.received.extend(out)
         return out
 

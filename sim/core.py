@@ -58,6 +58,9 @@ class Link:
         self._ids = (sysid, compid)
         self._signing = signing
         self.encoder = signing.attach(mav.MAVLink(None, srcSystem=sysid, srcComponent=compid), link_id)
+        # The lockstep step markers (sim/server.py) go out with their own sequence numbers and
+        # signing stream, so that the link's own traffic keeps its sequence gaps (loss) readable.
+        self.marker_encoder = signing.attach(mav.MAVLink(None, srcSystem=sysid, srcComponent=compid), (link_id + 128) % 256)
         self.reset_parser()
         self.peer = cfg.send_to
         self.default_interval = {n: (1.0 / hz if hz > 0 else math.inf) for n, hz in cfg.streams_hz.items()}

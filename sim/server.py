@@ -10,7 +10,12 @@ Pacing (config `pacing.mode`):
 * lockstep: simulated time advances only when a datagram arrives on `lockstep_link` (the
   companion link by default): every such datagram advances it by exactly `lockstep_step`, after
   the datagram has been handed to the core. Nothing else moves time, so a given sequence of
-  datagrams always gives the same simulation, however fast or slow the machines are.
+  datagrams always gives the same simulation, however fast or slow the machines are. After the
+  step, once everything due in it has been sent, the simulator sends the sender one step marker:
+  SYSTEM_TIME with time_unix_usec 0 and time_boot_ms the simulated time at the step's end,
+  outside the link's fault model (never lost, never delayed). A client that waits for one
+  marker per datagram it sent knows it has seen all the step produced: no wall-clock timeout
+  decides what a lockstep flight sees (offboard.LockstepClock).
 """
 
 from __future__ import annotations
@@ -226,9 +231,22 @@ class Simulator:
         self.core.receive(link, data, addr)
         if self.lockstep and link == self.config.lockstep_link:
             self._advance(self.core.time + self.config.lockstep_step)
+            self._send_step_marker(link, addr)
         else:
             self.latest = self._snapshot()
             self._flush()
+
+    def _send_step_marker(self, link: str, addr) -> None:
+        transport = self._transports.get(link)
+        if transport is None:
+            return
+        enc = self.core.links[link].marker_encoder
+        marker = enc.system_time_encode(0, int(round(self.core.time * 1000.0)) & 0xFFFFFFFF).pack(enc)
+        enc.seq = (enc.seq + 1) % 256
+        try:
+            transport.sendto(marker, addr)
+        except OSError:
+            self.send_errors += 1
 
     def _flush(self) -> None:
         for link, addr, data in self.core.take_outgoing():

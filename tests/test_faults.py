@@ -135,14 +135,6 @@ def after_fc_time(log, t):
     return np.nan_to_num(log["fc_time_s"], nan=-1.0) >= t
 
 
-class _QuickClock(LockstepClock):
-    """With 20 ms of latency no tick is answered before the next one, so the lockstep wait
-    always runs to its timeout: a short one keeps the flight short (the simulator thread may
-    then, on a loaded machine, answer a tick late: the flight is repeatable to within that)."""
-
-    REPLY_TIMEOUT_S = 0.001
-
-
 class _CutAwareClock(PacedClock):
     """No waiting for telemetry the proxy is dropping anyway."""
 
@@ -216,11 +208,10 @@ def test_20_ms_latency_with_jitter_keeps_flying(tmp_path):
     faults = {"seed": 11, "rx": {"latency": 0.02, "jitter": 0.01}, "tx": {"latency": 0.02, "jitter": 0.01}}
     with simulator(faults=faults) as sim:
         port = sim.addresses["companion"][1]
-        # 40-60 ms round trip on the paper's tumbling reference: the attitude error peaks past the
-        # verdict's default 30 deg (32-40 deg seen, on main too, at load 6); judged at 60 here, the
-        # RMS bound below is the test's own
-        data = deployment_dict(f"udpout:127.0.0.1:{port}", mission=PAPER, verdict={"max_attitude_error_deg": 60.0})
-        service, code, _ = fly(tmp_path, data, clock=_QuickClock(STEP))
+        # 40-60 ms round trip on the paper's tumbling reference: the attitude error peaks at 25 deg
+        # (lockstep with step markers repeats it exactly), inside the verdict's default 30
+        data = deployment_dict(f"udpout:127.0.0.1:{port}", mission=PAPER)
+        service, code, _ = fly(tmp_path, data)
         settled(sim)
     assert code == 0 and service.machine.mode == Mode.DONE, (service.machine.reason, service.summary_data["verdict"])
     log = checked_log(service, code)
@@ -563,22 +554,12 @@ def test_a_flood_of_bad_datagrams_into_the_service_changes_nothing_in_flight(tmp
     flooded, code, proxy = flight(True)
     assert calm_code == code == 0 and flooded.machine.mode == Mode.DONE, flooded.machine.reason
     a, b = checked_log(calm, calm_code), checked_log(flooded, code)
-    # The run ends once a heartbeat confirms the disarm: that heartbeat may be read a tick later
-    # in either run (the reply-burst race below), so the logs may differ by their last tick.
-    assert abs(len(a["t_s"]) - len(b["t_s"])) <= 1
-    n = min(len(a["t_s"]), len(b["t_s"]))
-    a, b = {k: v[:n] for k, v in a.items()}, {k: v[:n] for k, v in b.items()}
-    # Lockstep flights repeat to about a millimetre, except on the odd tick that reads a reply
-    # burst before its last datagram has arrived and so logs a state one step older (seen under
-    # CPU load, in either run): the flood must not make the flights differ more than that.
-    for name in ("p_n_m", "p_e_m", "p_d_m", "pos_err_m"):
-        # the same race may move a mode change (a tracked tick's error vs NaN) by one tick, in
-        # either run: at most two rows disagree on being tracked
-        assert np.count_nonzero(np.isnan(a[name]) != np.isnan(b[name])) <= 2, name
-        both = ~np.isnan(a[name]) & ~np.isnan(b[name])
-        diff = np.abs(b[name][both] - a[name][both])
-        assert np.median(diff) < 0.001 and np.mean(diff > 0.005) < 0.01 and diff.max() < 0.05, name
-    assert np.nanmax(b["pos_err_m"]) <= np.nanmax(a["pos_err_m"]) + 0.005
+    # Lockstep with the simulator's step markers: every tick of both flights sees exactly what the
+    # simulator sent for it, so the flood must change nothing but the wall-clock columns.
+    assert len(a["t_s"]) == len(b["t_s"])
+    for name in a:
+        if name not in ("lateness_us", "compute_us", "state_age_us"):
+            assert np.array_equal(a[name], b[name], equal_nan=True), name
     ma, mb = flight_metrics(a), flight_metrics(b)
     assert mb["tracked_ticks"] == ma["tracked_ticks"] and abs(mb["position_rms_m"] - ma["position_rms_m"]) < 0.001
     assert flooded.skipped_stale == calm.skipped_stale == 0 and flooded.commands_sent == calm.commands_sent

@@ -10,12 +10,10 @@ Two runners, the same flight (docs/campaign.md measures both):
   of its sample.
 * ``udp``: sim.SimulatorThread (the simulator's own asyncio shell, as `hexa-offboard sim
   --lockstep` runs it) on 127.0.0.1 and the service on its UDP link. Its clock (UdpLockstep)
-  ticks only once the simulator has handled every datagram sent (the simulator's snapshot time
-  says how many) and every datagram the simulator sent on the companion link has been read (its
-  counters say how many), so no reply is ever missed or early whatever the machine's load: the
-  same datagrams reach the same code in the same order as in ``core``. The stock
-  offboard.LockstepClock instead gives up on a reply after 10 ms of wall time, which is right for
-  a separate simulator process but makes a loaded machine's flights differ.
+  ticks only once the simulator's step marker for every datagram sent has arrived (the marker
+  follows all that the step sent, on the same path: sim/server.py), so no reply is ever missed
+  or early whatever the machine's load: the same datagrams reach the same code in the same order
+  as in ``core``. offboard.LockstepClock waits for the same markers.
 
 Both record the simulator's truth once per tick (TruthProbe): touch-down speeds, tilt, where the
 vehicle ended. When the service has finished, the simulator handles the service's last datagrams
@@ -180,8 +178,14 @@ class UdpLockstep(_StepClock):
         super().__init__(step, probe, **kw)
         self.simulator = simulator  # sim.server.Simulator (in its thread)
         self.sent = 0
+        self.markers = 0  # the simulator's step markers (sim/server.py): one per datagram stepped on
         self.gave_up = 0
         self._event = None
+
+    def on_step_marker(self, t: float) -> None:
+        self.markers += 1  # nothing is lost or late on this path: a count is exact
+        if self._event is not None:
+            self._event.set()
 
     def on_send(self) -> None:
         super().on_send()
@@ -192,10 +196,8 @@ class UdpLockstep(_StepClock):
             self._event.set()
 
     def _settled(self) -> bool:
-        snap = self.simulator.latest
-        if round(snap.time / self.step) < self.sent:
-            return False
-        return self.link.counters.rx_chunks >= snap.counters["per_link"]["companion"]["tx"]
+        # the marker of our last datagram comes after everything its step sent, on the same path
+        return self.markers >= self.sent
 
     async def wait_until(self, deadline: float) -> None:
         self._begin_wait()
