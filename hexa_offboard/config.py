@@ -41,7 +41,7 @@ REFUSED_ACTUATOR_MESSAGES = {
     "values with no timeout and reaches only 'Offboard Actuator Set' outputs, not motors (PX4 "
     "FunctionActuatorSet.hpp); on PX4 v1.14+ use control.output: attitude_thrust (docs/service.md)",
 }
-TRAJECTORY_TYPES = ("hover", "paper", "waypoints")
+TRAJECTORY_TYPES = ("hover", "paper", "waypoints", "contact")
 STOP_OR_DESCEND = ("stop", "descend")
 
 
@@ -123,7 +123,27 @@ def _check_waypoint(v, where, ctx):
         raise where("position_m", f"must be at least {MIN_CLEARANCE_M} m above the take-off point (NED: z <= -{MIN_CLEARANCE_M})")
 
 
+def _check_contact(v, where, ctx):
+    if ctx["control"].output != "motors":
+        raise where("type", "a contact mission flies control.output: motors (px4-1.13 #139 or the ArduPilot bridge): the "
+                    "wrench observer needs the torque the rotors apply, which PX4 v1.14's own rate loop decides on the "
+                    "attitude_thrust path (docs/interaction.md, \"Which output\")")
+    n = np.array(v["surface_normal"])
+    if not np.linalg.norm(n) > 1e-9:
+        raise where("surface_normal", "must be a non-zero vector")
+    n = n / np.linalg.norm(n)
+    if n[2] > 0.0:
+        raise where("surface_normal", "points down (NED +z): the tool would push up into a ceiling, which this mission does not fly")
+    from hexa_offboard.mission import contact_poses
+
+    stand = contact_poses(v["surface_point_m"], n, v["attitude_deg"], v["standoff_m"], ctx["control"].interaction.tool_tip_m)
+    if -stand[2, 3] < MIN_CLEARANCE_M:
+        raise where("surface_point_m", f"the stand-off pose is {-stand[2, 3]:.2f} m above the take-off point: it must be at least {MIN_CLEARANCE_M} m up")
+
+
 def _check_trajectory(v, where, ctx):
+    if v["type"] == "contact":
+        return _check_contact(v, where, ctx)
     if v["type"] != "paper":
         return
     duration, ramp, radius, height = v["duration_s"], v["ramp_s"], v["radius_m"], ctx["takeoff.height_m"]
@@ -183,12 +203,30 @@ ATTITUDE_THRUST = Group("AttitudeThrustConfig", "attitude_thrust", (
     Key.vector("rate_max_deg_s", 3, [220.0, 220.0, 200.0], gt=0.0, le=1800.0, doc="PX4's MC_ROLLRATE_MAX, MC_PITCHRATE_MAX, MC_YAWRATE_MAX (fc-setup writes these); check warns when the mission turns faster"),
 ))
 
+INTERACTION = Group("InteractionConfig", "interaction", (
+    Key.vector("tool_tip_m", 3, [0.0, 0.0, 0.0], doc="the tool tip, body FRD, m: the point that touches the surface"),
+    Key.number("observer_bandwidth_rad_s", 25.0, gt=0.0, le=200.0, doc="K of the momentum observer: the estimate is the external wrench through 1/(1 + s/K)"),
+    Key.number("motor_time_constant_s", 0.02, ge=0.0, le=1.0, doc="the motors' first-order lag the observer models (the simulator's motor_time_constant)"),
+    Key.number("admittance_damping_n_s_m", 6.0, gt=0.0, le=1000.0, doc="D_a: the reference moves along the normal at (F_est - F_ref) / D_a"),
+    Key.number("approach_speed_m_s", 0.05, gt=0.0, le=1.0, doc="speed of the tool tip towards the surface from the stand-off pose; also the admittance's speed limit"),
+    Key.number("force_ramp_s", 1.0, gt=0.0, le=60.0, doc="the force reference rises (and falls) over this, minimum jerk"),
+    Key.number("force_limit_n", 5.0, gt=0.0, le=50.0, doc="the largest normal force ever commanded"),
+    Key.number("torque_limit_nm", 1.5, gt=0.0, le=50.0, doc="the largest external-torque compensation"),
+    Key.number("detect_n", 0.5, gt=0.0, le=50.0, doc="contact: the estimated normal force above this ..."),
+    Key.number("detect_s", 0.02, ge=0.0, le=5.0, doc="... for this long"),
+    Key.number("lost_n", 0.4, gt=0.0, le=50.0, doc="contact lost: the estimated normal force below this ..."),
+    Key.number("lost_s", 0.04, ge=0.0, le=5.0, doc="... for this long (after the force ramp): feed-forward dropped, retreat to the stand-off pose"),
+    Key.number("retreat_s", 1.5, gt=0.0, le=60.0, doc="the retreat to the stand-off pose takes this"),
+    Key.number("max_travel_m", 0.5, gt=0.0, le=5.0, doc="the approach gives up after this travel without contact"),
+))
+
 CONTROL = Group("ControlConfig", "control", (
     Key.number("rate_hz", 250.0, ge=10.0, le=1000.0, doc="the fixed control rate"),
     Key.custom("gains", _read_gains, shown_type="section", doc="`kp1` (number, 3 diagonal values or 3x3), `kp2` > 0, `kd` (6 diagonal values or 6x6 on [omega_e; v_e]); all required"),
     Key.number("gravity_m_s2", 9.81, gt=0.0, le=30.0, field="gravity", doc="along NED +z"),
     ACTUATOR,
     ATTITUDE_THRUST,
+    INTERACTION,
     Key.string("output", "motors", choices=OUTPUTS, machine="output", doc="what a control step becomes on the wire (hexa_offboard/outputs.py): per-motor commands, or attitude + 3-D thrust_body (PX4 v1.14+); checked against the flight controller's firmware before any setpoint"),
 ), checks=(_check_gains,))
 
@@ -209,6 +247,14 @@ TRAJECTORY = Group("TrajectoryConfig", "trajectory", (
     Key.number("omega_rad_s", 0.6, gt=0.0, le=10.0, when=("type", ("paper",)), off=0.0, doc="w_d"),
     Key.number("attitude_scale", 1.0, gt=0.0, le=10.0, when=("type", ("paper",)), off=0.0, doc="scale of d(omega_D)/dt"),
     Key.custom("points", _read_points, when=("type", ("waypoints",)), off=(), field="waypoints", items=WAYPOINT, many=True, shown_type="list", doc="the waypoints, each reached by a pose transition and held"),
+    Key.vector("surface_point_m", 3, when=("type", ("contact",)), off=(0.0, 0.0, 0.0), doc="contact: a point on the surface, NED offset from the take-off point, m"),
+    Key.vector("surface_normal", 3, when=("type", ("contact",)), off=(0.0, 0.0, -1.0), doc="contact: the surface's normal out of it (towards the vehicle), NED; normalised"),
+    Key.custom("attitude_deg", _read_attitude, [0.0, 0.0, 0.0], when=("type", ("contact",)), off=(0.0, 0.0, 0.0), field="attitude", shown_type="3 numbers", doc="contact: roll, pitch, yaw (deg; NED, ZYX) held from the approach to the retract"),
+    Key.number("standoff_m", 0.15, gt=0.0, le=5.0, when=("type", ("contact",)), off=0.0, doc="contact: the tool tip's distance from the surface where the approach starts (the last free-flight pose)"),
+    Key.number("transit_s", 4.0, gt=0.0, le=600.0, when=("type", ("contact",)), off=0.0, doc="contact: time from the start pose to the stand-off pose"),
+    Key.number("force_n", 2.0, gt=0.0, le=50.0, when=("type", ("contact",)), off=0.0, doc="contact: the normal force to hold, N (clipped to control.interaction.force_limit_n)"),
+    Key.number("hold_s", 5.0, gt=0.0, le=3600.0, when=("type", ("contact",)), off=0.0, doc="contact: how long the force is held once reached (after force_ramp_s)"),
+    Key.number("retract_s", 3.0, gt=0.0, le=600.0, when=("type", ("contact",)), off=0.0, doc="contact: time from the stand-off pose back to the start pose"),
 ), checks=(_check_trajectory,))
 
 MISSION = Group("MissionConfig", "mission", (
@@ -264,7 +310,7 @@ DEPLOYMENT = Group("Deployment", "", (
 DEFAULTS = DEPLOYMENT.defaults()  # dotted key -> default, for the modules that need one
 
 LinkConfig, TelemetryConfig, ActuatorConfig, ControlConfig = LINK.record, TELEMETRY.record, ACTUATOR.record, CONTROL.record
-AttitudeThrustConfig = ATTITUDE_THRUST.record
+AttitudeThrustConfig, InteractionConfig = ATTITUDE_THRUST.record, INTERACTION.record
 HandshakeConfig, TrajectoryConfig, MissionConfig, Waypoint = HANDSHAKE.record, TRAJECTORY.record, MISSION.record, WAYPOINT.record
 FailsafeConfig, VerdictConfig, LoggingConfig, Deployment = FAILSAFE.record, VERDICT.record, LOGGING.record, DEPLOYMENT.record
 for _group in (WAYPOINT, LINK, TELEMETRY, ACTUATOR, ATTITUDE_THRUST, CONTROL, HANDSHAKE, TRAJECTORY, MISSION, FAILSAFE, VERDICT, LOGGING, DEPLOYMENT):

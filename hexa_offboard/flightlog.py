@@ -41,6 +41,9 @@ def columns(n_rotors: int, output_columns=None) -> list[tuple[str, str]]:
     cols += [(f"thrust_{i + 1}_N", "N") for i in range(n_rotors)]
     cols += list(output_columns)
     cols += [("sent", "-"), ("lateness_us", "us"), ("state_age_us", "us"), ("compute_us", "us")]
+    # the external wrench observer (hexa_offboard.interaction), body FRD, and the force layer
+    cols += [(f"ext_tau_{a}_Nm", "N m") for a in "xyz"] + [(f"ext_f_{a}_N", "N") for a in "xyz"]
+    cols += [("force_ref_N", "N"), ("force_est_N", "N"), ("contact_state", "-")]
     return cols
 
 
@@ -65,6 +68,8 @@ class TickRow:
         self.s_thrust = slice(at("thrust_1_N"), at(f"thrust_{n_rotors}_N") + 1)
         self.s_setpoint = slice(self.s_thrust.stop, at("sent"))  # the output stage's columns
         self.i_sent, self.i_late, self.i_age, self.i_compute = at("sent"), at("lateness_us"), at("state_age_us"), at("compute_us")
+        self.s_ext = slice(at("ext_tau_x_Nm"), at("ext_f_z_N") + 1)
+        self.i_force_ref, self.i_force_est, self.i_contact = at("force_ref_N"), at("force_est_N"), at("contact_state")
 
     def clear(self) -> None:
         self.values[:] = self._blank
@@ -91,15 +96,23 @@ class TickRow:
         v[self.s_setpoint] = res.setpoint
 
 
+    def interaction(self, ext, contact) -> None:
+        """The observer's estimate (body [tau; f]) and, on a contact mission, the force layer."""
+        v = self.values
+        v[self.s_ext] = ext.tolist()
+        if contact is not None:
+            v[self.i_force_ref], v[self.i_force_est], v[self.i_contact] = contact.force_ref, contact.f_normal, contact.state
+
+
 def mode_legend() -> str:
     return ", ".join(f"{m.value}={m.name}" for m in Mode)
 
 
 # the mission phase of a tick (mission.Mission.phase), 0 before the mission starts
-PHASES = ("none", "takeoff", "hover", "trajectory", "waypoint", "hold", "stopping", "leveling", "descending", "on_ground")
+PHASES = ("none", "takeoff", "hover", "trajectory", "waypoint", "hold", "stopping", "leveling", "descending", "on_ground", "approach", "contact", "retract")
 PHASE_CODES = {name: i for i, name in enumerate(PHASES)}
 # from the end of the take-off to the start of the descent (which ends in ground contact)
-TRACKING_PHASES = tuple(PHASE_CODES[p] for p in ("hover", "trajectory", "waypoint", "hold", "stopping", "leveling"))
+TRACKING_PHASES = tuple(PHASE_CODES[p] for p in ("hover", "trajectory", "waypoint", "hold", "stopping", "leveling", "approach", "retract"))
 
 
 def phase_code(name: str) -> int:

@@ -125,6 +125,15 @@ def attitude_from_rpy(roll, pitch, yaw) -> np.ndarray:
     return rot_z(yaw) @ rot_y(pitch) @ rot_x(roll)
 
 
+def contact_poses(point, normal, attitude, standoff, tool_tip) -> np.ndarray:
+    """The stand-off pose of a contact mission (mission-frame offsets): attitude R (rad, ZYX) with
+    the tool tip `standoff` m out of the surface along its normal, p = point + standoff n - R r_t."""
+    n = np.array(normal, dtype=float)
+    n = n / np.linalg.norm(n)
+    R = attitude_from_rpy(*attitude)
+    return make_pose(R, np.array(point, dtype=float) + standoff * n - R @ np.array(tool_tip, dtype=float))
+
+
 def _pose_of(flat) -> np.ndarray:
     H = np.eye(4)
     H[:3, :3] = np.array(flat[:9]).reshape(3, 3)
@@ -135,8 +144,12 @@ def _pose_of(flat) -> np.ndarray:
 class Mission:
     """Built from a MissionConfig; `start(now, H_measured)` plans it from where the vehicle is."""
 
-    def __init__(self, cfg):
+    def __init__(self, cfg, interaction=None):
         self.cfg = cfg
+        # control.interaction (config.InteractionConfig): a contact mission's tool tip and timing
+        self.interaction = interaction
+        self.tool_tip = tuple(interaction.tool_tip_m) if interaction is not None else (0.0, 0.0, 0.0)
+        self.contact_window = None  # (start, end) mission time of a contact mission's contact phase
         self.home = None
         self.flight: Timeline | None = None
         self.t_start = 0.0
@@ -173,6 +186,19 @@ class Mission:
             tl.add(t, warped, "trajectory")
             t = warped.end
             end_pose = _pose_of(warped.sample_flat(t))
+        elif tr.type == "contact":
+            # start -> stand-off pose (the last free-flight pose) -> the contact phase, a hover at
+            # the stand-off pose that hexa_offboard.interaction shapes -> back to the start pose
+            stand = contact_poses(tr.surface_point_m, tr.surface_normal, tr.attitude, tr.standoff_m, self.tool_tip)
+            stand[:3, 3] += H0[:3, 3]
+            tl.add(t, PoseTransition(start, stand, t, tr.transit_s), "approach")
+            t += tr.transit_s
+            tl.add(t, Hover(stand), "contact")
+            self.contact_window = (t, t + self.contact_budget_s)
+            t += self.contact_budget_s
+            tl.add(t, PoseTransition(stand, start, t, tr.retract_s), "retract")
+            t += tr.retract_s
+            end_pose = start
         else:
             prev = start
             for k, wp in enumerate(tr.waypoints):
@@ -199,6 +225,13 @@ class Mission:
         x0 = np.array(inner.sample_flat(0.0)[9:12])
         G[:3, 3] = start[:3, 3] - G[:3, :3] @ x0
         return InFrame(G, inner)
+
+    @property
+    def contact_budget_s(self) -> float:
+        """The contact phase: the longest approach (max_travel at approach speed), the force ramp
+        up, the hold, the ramp down and the retreat, and a second to settle."""
+        ic, tr = self.interaction, self.cfg.trajectory
+        return ic.max_travel_m / ic.approach_speed_m_s + 2.0 * ic.force_ramp_s + tr.hold_s + ic.retreat_s + 1.0
 
     # -- the reference ---------------------------------------------------------------------
     def _mission_time(self, now: float) -> tuple[float, float, float]:

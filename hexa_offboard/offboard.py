@@ -39,6 +39,7 @@ from hexa_offboard.autopilots import mode_command
 from hexa_offboard.service import CMD_DO_SET_MODE, FLYING, ServiceMachine
 from hexa_offboard.signing import SigningConfig, apply_signing
 from hexa_offboard.stats import Histogram
+from hexa_offboard.interaction import STATE_NAMES, ContactController, ContactStats, WrenchObserver
 from hexa_offboard.step import ControlStep
 from hexa_offboard.verdict import FlightJudge, Limits
 
@@ -244,7 +245,15 @@ class OffboardService:
         self.output = make_output(dep.control.output, af, dep.control.attitude_thrust)
         self.step = ControlStep(af, dep.control.gains, self.gravity, self.output)
         self.controller = self.step.controller
-        self.mission = Mission(dep.mission)
+        ic = dep.control.interaction
+        self.mission = Mission(dep.mission, ic)
+        # The external wrench observer runs on every flight (its estimate is logged); the force
+        # layer only on a contact mission (hexa_offboard.interaction, docs/interaction.md).
+        self.observer = WrenchObserver(af.mass, af.inertia, self.gravity, af.effectiveness, ic.observer_bandwidth_rad_s, ic.motor_time_constant_s)
+        tr = dep.mission.trajectory
+        self.contact = ContactController(ic, tr.surface_normal, tr.force_n, tr.hold_s) if tr.type == "contact" else None
+        self._contact_stats = ContactStats()
+        self._last_track_t = None
         v = dep.verdict
         self.judge = FlightJudge(Limits(v.max_position_error_m, v.max_attitude_error_deg, v.max_saturated_fraction, v.max_touchdown_speed_m_s))
         link = dep.link
@@ -585,7 +594,22 @@ class OffboardService:
         R = state.R
         x = (*R.ravel().tolist(), *state.p.tolist(), *state.omega.tolist(), *state.v.tolist())
         r = self.mission.reference_flat(now)
-        res = self.step.run(x, r)
+        obs = self.observer
+        obs.update(state.fc_time, x)
+        extra = None
+        cc = self.contact
+        if cc is not None:
+            dt = 0.0 if self._last_track_t is None else now - self._last_track_t
+            phase = self.mission.phase(now)
+            if phase == "contact" and not cc.engaged and cc.state == 0 and not self._contact_stats.begun:
+                cc.begin(now)
+                self._contact_stats.begun = True
+            elif phase != "contact" and cc.engaged:
+                cc.end(now)
+            r, extra = cc.shape(now, dt, x, r, obs.force_world, obs.r_body[:3])
+        self._last_track_t = now
+        res = self.step.run(x, r, extra)
+        obs.command(res.allocation.thrusts)
         ok = self._send(self.output.pack(self.encoder, now, res.setpoint))
         # logging only from here on
         self.tracked_ticks += 1
@@ -596,6 +620,9 @@ class OffboardService:
         if att != self._ref_att[0]:  # converted again only when the reference attitude changes
             self._ref_att = (att, quat_from_rot_flat(att))
         self.row.step(r, self._ref_att[1], res)
+        self.row.interaction(obs.r_body, cc)
+        if cc is not None:
+            self._contact_stats.add(cc, res.att_err_deg)
         self._last.update(pos_err=res.pos_err_m, att_err=res.att_err_deg)
         return ok
 
@@ -665,6 +692,9 @@ class OffboardService:
             "statustext_suppressed": self.statustext_suppressed,
             "output": self.output.name,
             "output_nonfinite": self.output.nonfinite_count,
+            "observer": {"bandwidth_rad_s": self.observer.K, "rejected": self.observer.rejected,
+                         "last_estimate_body": [float(c) for c in self.observer.r_body]},
+            "interaction": self._contact_stats.summary(self.contact),
             "run_dir": self.run_dir,
         }
 

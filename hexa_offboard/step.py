@@ -50,8 +50,12 @@ class ControlStep:
         self.output = output
         self._weight = tuple((-airframe.mass * np.asarray(gravity, dtype=float)).tolist())  # -W_g, world
 
-    def run(self, x, r) -> StepResult:
+    def run(self, x, r, extra=None) -> StepResult:
+        """`extra`: a body wrench [tau; f] added to the controller's before the allocation (the
+        interaction layer's force feed-forward, hexa_offboard.interaction); None: nothing."""
         w, phi_rot, phi_trans, _ = self.controller.evaluate_flat(x, r)
+        if extra is not None:
+            w = tuple(a + b for a, b in zip(w, extra))
         res = self.allocate(x, w)
         setpoint = self.output.setpoint(res, x, r)
         pos_err = math.dist(r[9:12], x[9:12])

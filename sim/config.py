@@ -41,7 +41,8 @@ STREAM_DEFAULTS_HZ = {
 }
 
 PACING_MODES = ("realtime", "lockstep")
-EVENT_TYPES = ("impulse", "wrench", "rotor_failure", "wind")
+EVENT_TYPES = ("impulse", "wrench", "rotor_failure", "wind", "surface_add", "surface_move", "surface_remove")
+MAX_TOOL_REACH_M = 2.0  # a tool tip further from the centre of mass than this is a typo
 
 
 @dataclass(frozen=True)
@@ -72,6 +73,22 @@ class Event:
     rotor: int = 0
     velocity: tuple = (0.0, 0.0, 0.0)
     drag: float = 0.0
+    surface: "Surface | None" = None  # surface_add: the new surface; surface_move: its new point/normal
+    name: str = ""  # surface_move / surface_remove: which surface
+
+
+@dataclass(frozen=True)
+class Surface:
+    """A rigid plane the tool tip can touch (sim/vehicle.py "Contact"): `point` on it (NED, m),
+    unit `normal` out of it (towards free space), penalty `stiffness` (N/m) and `damping`
+    (N s/m) on the tip's penetration, Coulomb `friction` coefficient on its sliding."""
+
+    name: str
+    point: tuple
+    normal: tuple
+    stiffness: float
+    damping: float
+    friction: float
 
 
 # ------------------------------------------------------------------------------ loading
@@ -176,6 +193,59 @@ def params_file_values(path: str, autopilot: str) -> dict:
 
 def _read_events(sec: Section, name: str, values: dict, ctx: dict) -> tuple:
     return tuple(event_from_section(e, ctx["airframe"].n_rotors) for e in sec.list_of_sections(name, []))
+
+
+def _read_surfaces(sec: Section, name: str, values: dict, ctx: dict) -> tuple:
+    surfaces = tuple(surface_from_section(s, f"surface {i + 1}") for i, s in enumerate(sec.list_of_sections(name, [])))
+    names = [s.name for s in surfaces]
+    for n in names:
+        if names.count(n) > 1:
+            raise sec.error(name, f"two surfaces are named {short(n)}")
+    return surfaces
+
+
+def _read_tool_tip(sec: Section, name: str, values: dict, ctx: dict) -> tuple:
+    tip = tuple(sec.vector(name, 3, [0.0, 0.0, 0.0]))
+    if math.hypot(*tip) > MAX_TOOL_REACH_M:
+        raise sec.error(name, f"the tool tip is {math.hypot(*tip):.3g} m from the centre of mass (at most {MAX_TOOL_REACH_M:g} m)")
+    return tip
+
+
+def _unit_normal(sec: Section, key: str) -> tuple:
+    n = sec.vector(key, 3)
+    norm = math.hypot(*n)
+    if not norm > 1e-9:
+        raise sec.error(key, "the normal must be a non-zero vector")
+    return tuple(x / norm for x in n)
+
+
+def surface_from_section(sec: Section, default_name: str, finish: bool = True) -> Surface:
+    s = Surface(
+        name=sec.string("name", default_name),
+        point=tuple(sec.vector("point", 3)),
+        normal=_unit_normal(sec, "normal"),
+        stiffness=sec.number("stiffness", gt=0.0, le=1e6),
+        damping=sec.number("damping", 0.0, ge=0.0, le=1e4),
+        friction=sec.number("friction", 0.0, ge=0.0, le=5.0),
+    )
+    if finish:
+        sec.finish()
+    return s
+
+
+def _check_surface_events(v, where, ctx):
+    """Every surface_move / surface_remove names a surface that exists at its time."""
+    present = {s.name for s in v["surfaces"]}
+    for ev in sorted(v["events"], key=lambda e: e.at):
+        if ev.type == "surface_add":
+            if ev.name in present:
+                raise where("events", f"surface_add at {ev.at:g} s: a surface named {short(ev.name)} already exists")
+            present.add(ev.name)
+        elif ev.type in ("surface_move", "surface_remove"):
+            if ev.name not in present:
+                raise where("events", f"{ev.type} at {ev.at:g} s: no surface named {short(ev.name)} then (known: {', '.join(sorted(present)) or 'none'})")
+            if ev.type == "surface_remove":
+                present.discard(ev.name)
 
 
 def _read_signing(sec: Section, name: str, values: dict, ctx: dict) -> SigningConfig:
@@ -293,10 +363,12 @@ SIMULATOR = Group("SimConfig", "simulator", (
     Key.boolean("airframe_params", True, doc="start with the airframe's CA_* / THR_MDL_FAC / MPC_THR_HOVER / MAV_TYPE as fc-setup writes them (false: PX4's defaults, no rotors)"),
     Key.boolean("global_position", True, doc="the autopilot has a global position (GPS): Hold and Return can run (false: an indoor vehicle)"),
     Key.boolean("px4_lockstep_scheduler", False, field="lockstep_scheduler", doc="px4-1.13 built with PX4's lockstep scheduler (SITL): #139 is dropped"),
+    Key.custom("tool_tip", _read_tool_tip, (0.0, 0.0, 0.0), shown_default="[0, 0, 0]", shown_type="3 numbers", doc="m, body FRD: the point of the vehicle that touches `surfaces` (a tool's tip)"),
+    Key.custom("surfaces", _read_surfaces, (), shown_default="[]", shown_type="list", doc="planes the tool tip can push on: `{name, point: NED m, normal: out of the surface, stiffness: N/m, damping: N s/m, friction: Coulomb mu}` (section \"Contact\" below)"),
     FAULTS,
     Key.custom("events", _read_events, (), shown_default="[]", shown_type="list", doc="scripted events (below)"),
     Key.custom("signing", _read_signing, SigningConfig(), items=SIGNING_KEYS, shown_default="off", shown_type="section", doc="MAVLink 2 signing on every link (section \"Signing\" below)"),
-), checks=(_check_pacing,), extra=(("airframe", Airframe, dataclasses.MISSING), ("source", str, "<code>")))
+), checks=(_check_pacing, _check_surface_events), extra=(("airframe", Airframe, dataclasses.MISSING), ("source", str, "<code>")))
 
 
 @SIMULATOR.reads_into
@@ -341,6 +413,15 @@ def event_from_section(sec: Section, n_rotors: int) -> Event:
     elif kind == "rotor_failure":
         rotor = sec.integer("rotor", ge=1, le=n_rotors)
         ev = Event(kind, at, rotor=rotor)
+    elif kind == "surface_add":
+        surface = surface_from_section(sec, "added", finish=False)
+        ev = Event(kind, at, surface=surface, name=surface.name)
+    elif kind == "surface_move":
+        name = sec.string("name")
+        # the surface keeps its stiffness, damping and friction; point and normal are the new ones
+        ev = Event(kind, at, surface=Surface(name, tuple(sec.vector("point", 3)), _unit_normal(sec, "normal"), 0.0, 0.0, 0.0), name=name)
+    elif kind == "surface_remove":
+        ev = Event(kind, at, name=sec.string("name"))
     else:
         force = tuple(sec.vector("force", 3, [0.0, 0.0, 0.0]))
         velocity = tuple(sec.vector("velocity", 3, [0.0, 0.0, 0.0]))

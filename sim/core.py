@@ -91,7 +91,7 @@ class SimCore:
         af = cfg.airframe
         profile = profile_class(cfg.autopilot)
         self.params = ParamTable(SIM_DEFS + profile.PARAM_DEFS, _initial_params(cfg, profile))
-        self.vehicle = Vehicle(af, cfg.motor_time_constant, cfg.ground_friction, cfg.events)
+        self.vehicle = Vehicle(af, cfg.motor_time_constant, cfg.ground_friction, cfg.events, cfg.surfaces, cfg.tool_tip)
         self.dt = 1.0 / cfg.physics_rate
         rngs = make_rngs(cfg.faults.seed)
         self.noise = SensorNoiseModel(cfg.faults.noise, rngs["noise"])

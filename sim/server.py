@@ -54,6 +54,9 @@ class Snapshot:
     thrusts: np.ndarray  # N
     counters: dict
     overruns: int
+    contact_wrench: np.ndarray = None  # body FRD [tau; f] (N m, N) the surfaces apply (zeros: none)
+    in_contact: bool = False
+    surfaces: tuple = ()  # the surfaces present now (sim.config.Surface)
 
 
 class _LinkProtocol(asyncio.DatagramProtocol):
@@ -196,6 +199,9 @@ class Simulator:
             thrusts=v.thrusts.copy(),
             counters=core.counters.as_dict(),
             overruns=self.overruns,
+            contact_wrench=v.contact_wrench.copy(),
+            in_contact=v.in_contact,
+            surfaces=tuple(v.surfaces.values()),
         )
 
     # -- pacing ---------------------------------------------------------------------------

@@ -10,11 +10,25 @@ the vehicle stands level on its gear: roll and pitch are held, yaw is held by fr
 normal force cancels whatever pushes down and Coulomb friction (mu * normal force) resists
 sliding. It lifts off as soon as the net world force points up. Reaching z = 0 from the air is a
 touch-down: the vertical velocity is absorbed and the gear levels the vehicle, yaw kept.
+
+Contact: `surfaces` (sim/config.Surface) are planes only the tool tip (body FRD `tool_tip`)
+touches. With the tip at p_t = p + R r_t moving at v_t = R (v + omega x r_t), its penetration
+d = (point - p_t) . n and rate dd = -v_t . n give a penalty normal force (Kelvin-Voigt, clamped
+so a surface pushes and never pulls: Hunt & Crossley 1975 note the unclamped spring-damper pulls
+at separation)
+    F_n = max(0, k d + c dd)                       while d > 0
+and Coulomb friction against the tip's sliding velocity u = v_t - (v_t . n) n,
+    F_t = -mu F_n u / max(|u|, V_STICK)            (regularised below V_STICK: a viscous stick)
+The world force F = F_n n + F_t acts at the tip: body wrench [r_t x R^T F; R^T F]. It is held
+over the physics step (1 ms; k / m = 500 N/m / 1.5 kg gives omega dt = 0.02). The sum over the
+surfaces, as a body wrench, is `contact_wrench` (the truth the service's observer is measured
+against); events add, move and remove surfaces.
 """
 
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 
@@ -26,10 +40,11 @@ from sim.config import Event
 
 GRAVITY_NED = (0.0, 0.0, 9.81)
 _STILL = 1e-6  # m/s below which a sliding vehicle counts as stopped
+V_STICK = 0.01  # m/s: tool-tip sliding speed below which Coulomb friction is regularised (viscous)
 
 
 class Vehicle:
-    def __init__(self, airframe: Airframe, motor_time_constant: float = 0.02, ground_friction: float = 0.6, events=()):
+    def __init__(self, airframe: Airframe, motor_time_constant: float = 0.02, ground_friction: float = 0.6, events=(), surfaces=(), tool_tip=(0.0, 0.0, 0.0)):
         self.airframe = airframe
         self.n = airframe.n_rotors
         self.body = RigidBody(airframe.mass, airframe.inertia, GRAVITY_NED)
@@ -50,6 +65,10 @@ class Vehicle:
         self._events = sorted(events, key=lambda e: e.at)
         self._next_event = 0
         self._active: list[Event] = []  # wrench/impulse/wind events in force
+        self.surfaces = {sf.name: sf for sf in surfaces}
+        self.tool_tip = np.array(tool_tip, dtype=float)
+        self.contact_wrench = np.zeros(6)  # body [tau; f] the surfaces applied over the last step
+        self.in_contact = False
 
     # -- inputs ---------------------------------------------------------------------------
     def set_commands(self, commands) -> None:
@@ -90,6 +109,10 @@ class Vehicle:
         force_world = np.zeros(3)
         if self._active:
             wrench, force_world = self._disturbances(wrench, force_world)
+        if self.surfaces:
+            self.contact_wrench = self._contact()
+            self.in_contact = bool(np.any(self.contact_wrench != 0.0))
+            wrench = wrench + self.contact_wrench
         V_before = self.velocity_world()
         if self.landed and not self._lifts_off(wrench, force_world):
             self._slide(wrench, force_world, dt)
@@ -109,9 +132,42 @@ class Vehicle:
             self._next_event += 1
             if ev.type == "rotor_failure":
                 self.fail_rotor(ev.rotor - 1)
+            elif ev.type == "surface_add":
+                self.surfaces[ev.name] = ev.surface
+            elif ev.type == "surface_move":
+                old = self.surfaces[ev.name]  # sim/config checked it exists then
+                self.surfaces[ev.name] = replace(old, point=ev.surface.point, normal=ev.surface.normal)
+            elif ev.type == "surface_remove":
+                self.surfaces.pop(ev.name, None)
+                if not self.surfaces:
+                    self.contact_wrench = np.zeros(6)
+                    self.in_contact = False
             else:
                 self._active.append(ev)
         self._active = [e for e in self._active if e.type == "wind" or self.time < e.at + e.duration - 1e-12]
+
+    def _contact(self) -> np.ndarray:
+        """The surfaces' body wrench [tau; f] on the tool tip at the current state (module doc)."""
+        x = self.x
+        R = np.array(x[0:9]).reshape(3, 3)
+        omega, v = np.array(x[12:15]), np.array(x[15:18])
+        r = self.tool_tip
+        p_t = np.array(x[9:12]) + R @ r
+        v_t = R @ (v + np.cross(omega, r))
+        F = np.zeros(3)
+        for sf in self.surfaces.values():
+            n = np.array(sf.normal)
+            d = float((np.array(sf.point) - p_t) @ n)
+            if d <= 0.0:
+                continue
+            vn = float(v_t @ n)
+            fn = max(0.0, sf.stiffness * d - sf.damping * vn)
+            u = v_t - vn * n
+            F += fn * n - sf.friction * fn * u / max(float(np.linalg.norm(u)), V_STICK)
+        if not F.any():
+            return np.zeros(6)
+        fb = R.T @ F
+        return np.concatenate([np.cross(r, fb), fb])
 
     def _disturbances(self, wrench, force_world):
         R = np.array(self.x[0:9]).reshape(3, 3)

@@ -1,0 +1,315 @@
+"""Aerial interaction (docs/interaction.md): the external wrench observer and the force layer
+that rides on the SE(3) controller. Pure: every call carries its time; no I/O, no clock.
+
+Observer (momentum-based, first order; De Luca & Mattone 2003, Ruggiero et al. 2014 for VToL).
+The rigid body's momentum, with twist T = [omega; v] and I = diag(J, m 1):
+    h = J omega (body),   P = m R v (world)       (I T, the linear part carried to the world
+                                                   frame, where gravity is constant and the
+                                                   Coriolis term m v x omega of eq. 15 vanishes)
+    dh/dt = J omega x omega + tau_u + tau_e       (eq. 15, rotational part)
+    dP/dt = m g + R f_u + R f_e                   (eq. 15, translational part, world frame)
+with [tau_u; f_u] = M lambda the rotors' wrench and [tau_e; f_e] the external one. The residual
+    r(t) = K ( I T(t) - I T(0) - int_0^t (model terms + applied wrench + r) ds )
+obeys dr/dt = K (W_e - r): each component is the external wrench through a first-order low pass
+of bandwidth K (rad/s), from velocities only (no differentiated acceleration, so the noise is
+that of velocity / (1/K) rather than of velocity / dt). The applied wrench is the commanded
+rotor thrusts through the same first-order motor lag the simulator and a real ESC have
+(time constant tau_m), integrated exactly over each interval between samples.
+
+Force layer (`ContactController`), on a known surface (point, unit normal n out of it) with the
+tool tip r_t (body FRD):
+    free        the mission's reference as it is
+    approach    the reference's tool tip moves along -n at approach speed until contact is
+                detected (the estimated force along n above detect_n for detect_s)
+    contact     explicit force: a feed-forward force -F_d n (world) added to the controller's
+                wrench, F_d ramping to the commanded force; an admittance on the reference
+                along n, D_a dDelta/dt = F_hat_n - F_d, removes the residual (the controller's
+                kp2 spring turns Delta into force); the estimated external torque is cancelled
+                (the tip's moment arm would otherwise tilt the vehicle by F r / kp1);
+                the feed-forward force and torque are clipped to force_limit_n / torque_limit_nm
+    release     F_d ramps to 0, then the reference returns to the pose of first contact
+    lost        the estimated normal force stayed below lost_n for lost_s in contact (the
+                surface went away): the feed-forward is dropped at once and the reference goes
+                back, by a minimum-jerk transition, to the last free-flight pose (where contact
+                was first detected); then a hover there
+"""
+
+from __future__ import annotations
+
+import math
+import numpy as np
+
+from hexa_offboard.trajectory import min_jerk
+
+FREE, APPROACH, CONTACT, RELEASE, LOST = 0, 1, 2, 3, 4
+STATE_NAMES = ("free", "approach", "contact", "release", "lost")
+
+
+class WrenchObserver:
+    """`update(t, x)` -> the estimated external wrench [tau; f] in body FRD; `command(thrusts)`
+    after each control step.
+
+    x: the flat state (R row-major 9, p 3, omega 3, v 3; body twist) sampled at time t (the
+    flight controller's clock: the interval between samples is what the physics integrated).
+    `command(thrusts)`: the rotor thrusts (N) commanded this tick, applied until the next sample.
+    The first sample only initialises (the estimate starts at zero); a sample no newer than the
+    last is skipped, a non-finite one refused and counted.
+    """
+
+    def __init__(self, mass, inertia, gravity, effectiveness, bandwidth: float, motor_time_constant: float = 0.0):
+        if not (math.isfinite(bandwidth) and bandwidth > 0.0):
+            raise ValueError(f"observer bandwidth must be > 0 rad/s, got {bandwidth}")
+        self.m = float(mass)
+        self.J = np.array(inertia, dtype=float).reshape(3, 3)
+        self.g = np.array(gravity, dtype=float)
+        self.M = np.array(effectiveness, dtype=float)
+        self.K = float(bandwidth)
+        self.tau_m = float(motor_time_constant)
+        self.reset()
+
+    def reset(self) -> None:
+        self._t = None
+        self._h = self._P = None
+        self._lam = None  # modelled actual thrusts (after the lag), N
+        self._cmd = np.zeros(self.M.shape[1])  # the command in force (motors idle before the first)
+        self._int = np.zeros(6)
+        self.r_body = np.zeros(6)  # [tau_e; f_e] body
+        self.force_world = np.zeros(3)
+        self.rejected = 0  # samples refused (non-finite, time not increasing)
+
+    def command(self, thrusts) -> None:
+        cmd = np.asarray(thrusts, dtype=float)
+        if cmd.shape == (self.M.shape[1],) and np.all(np.isfinite(cmd)):
+            self._cmd = cmd.copy()
+        else:
+            self.rejected += 1
+
+    def update(self, t: float, x) -> np.ndarray:
+        a = np.asarray(x, dtype=float)
+        if not (np.all(np.isfinite(a)) and math.isfinite(t)):
+            self.rejected += 1
+            return self.r_body
+        R = a[:9].reshape(3, 3)
+        omega, v = a[12:15], a[15:18]
+        h = self.J @ omega
+        P = self.m * (R @ v)
+        if self._t is None:
+            self._t, self._h0, self._P0 = t, h, P
+            self._lam = self._cmd.copy()
+            self._R, self._omega = R, omega
+            return self.r_body
+        dt = t - self._t
+        if not dt > 0.0:
+            return self.r_body  # the same sample again (no new telemetry this tick)
+        # The applied thrusts over [t_prev, t]: the lag toward the previous command, integrated exactly.
+        if self.tau_m > 0.0:
+            e = math.exp(-dt / self.tau_m)
+            lam_int = self._cmd * dt + (self._lam - self._cmd) * self.tau_m * (1.0 - e)
+            self._lam = self._cmd + (self._lam - self._cmd) * e
+        else:
+            lam_int = self._cmd * dt
+            self._lam = self._cmd.copy()
+        W_int = self.M @ lam_int  # body wrench impulse, N m s / N s
+        # Model terms by the trapezoid over the interval (R and omega at both ends).
+        R_mid = 0.5 * (self._R + R)
+        gyro = 0.5 * (np.cross(self.J @ self._omega, self._omega) + np.cross(h, omega))
+        self._int[:3] += (gyro + self.r_body[:3]) * dt + W_int[:3]
+        self._int[3:] += (self.m * self.g + self.force_world) * dt + R_mid @ W_int[3:]
+        tau_e = self.K * (h - self._h0 - self._int[:3])
+        F_e = self.K * (P - self._P0 - self._int[3:])
+        self.force_world = F_e
+        self.r_body = np.concatenate([tau_e, R.T @ F_e])
+        self._t, self._R, self._omega = t, R, omega
+        return self.r_body
+
+
+class ContactController:
+    """Per tick: `shape(t, dt, x, r, F_hat_world, tau_hat_body)` -> (r', extra body wrench or None).
+    `gains`: config.InteractionConfig (control.interaction).
+
+    The reference moves only along the surface normal, by `offset` (m, along +n): the mission
+    holds the stand-off pose (the last free-flight pose) during its contact phase, so offset 0
+    is that pose, and every retreat is offset -> 0 by a minimum-jerk transition.
+    """
+
+    def __init__(self, gains, normal, force_n: float, hold_s: float):
+        self.g = gains
+        self.hold_s = float(hold_s)
+        n = np.array(normal, dtype=float)
+        self.n = n / np.linalg.norm(n)
+        self.force_cmd = min(float(force_n), gains.force_limit_n)
+        self.state = FREE
+        self.since = 0.0
+        self.offset = 0.0  # m along n
+        self.offset_rate = 0.0  # m/s along n (the reference's feed-forward velocity)
+        self.offset_acc = 0.0
+        self.force_ref = 0.0  # F_d now, N
+        self.f_normal = 0.0  # estimated contact force along n (N; > 0 pushes the vehicle out)
+        self.contact_time = 0.0  # s in CONTACT
+        self.contacts = self.losses = self.no_contact = 0
+        self.engaged = False
+        self._above_since = self._below_since = None
+        self._release_from = 0.0
+        self._retreat = None  # (t0, offset at start) of a retreat to offset 0
+
+    def begin(self, t: float) -> None:
+        """The mission's contact phase begins: approach from the stand-off pose."""
+        self.engaged = True
+        if self.state == FREE:
+            self._go(t, APPROACH)
+
+    def end(self, t: float) -> None:
+        """The mission's contact phase ends: ramp the force down, then retreat."""
+        self.engaged = False
+        if self.state == CONTACT:
+            self._release_from = self.force_ref
+            self._go(t, RELEASE)
+        elif self.state == APPROACH:
+            self._start_retreat(t, RELEASE)
+
+    def _go(self, t, state):
+        self.state, self.since = state, t
+
+    def _start_retreat(self, t, state):
+        self._go(t, state)
+        self.force_ref = 0.0
+        self._retreat = (t, self.offset)
+
+    def shape(self, t: float, dt: float, x, r, F_hat_world, tau_hat_body):
+        g, n = self.g, self.n
+        self.f_normal = fn = float(F_hat_world[0] * n[0] + F_hat_world[1] * n[1] + F_hat_world[2] * n[2])
+        st = self.state
+        self.offset_rate = self.offset_acc = 0.0
+        if st == APPROACH:
+            if fn > g.detect_n:
+                self._above_since = t if self._above_since is None else self._above_since
+            else:
+                self._above_since = None
+            if self._above_since is not None and t - self._above_since >= g.detect_s:
+                self._go(t, CONTACT)
+                self.contacts += 1
+                self._below_since = None
+            elif self.offset < -g.max_travel_m:  # nothing there: give up and go back
+                self.no_contact += 1
+                self._start_retreat(t, RELEASE)
+            else:
+                self.offset -= g.approach_speed_m_s * dt
+                self.offset_rate = -g.approach_speed_m_s
+        elif st == CONTACT:
+            self.contact_time += dt
+            # from the detection level (what the tip already pushes with) up to the command, so the
+            # admittance does not read the impact as too much force and pull the tool off
+            f0 = min(g.detect_n, self.force_cmd)
+            self.force_ref = f0 + (self.force_cmd - f0) * min_jerk((t - self.since) / g.force_ramp_s)[0]
+            if fn < g.lost_n and t - self.since > g.force_ramp_s:
+                self._below_since = t if self._below_since is None else self._below_since
+            else:
+                self._below_since = None
+            if self._below_since is not None and t - self._below_since >= g.lost_s:
+                self.losses += 1
+                self._start_retreat(t, LOST)  # the feed-forward force goes at once
+            elif t - self.since >= g.force_ramp_s + self.hold_s:
+                self._release_from = self.force_ref  # held long enough: release
+                self._go(t, RELEASE)
+            else:
+                # admittance along n: a force above the reference moves the reference out
+                self.offset_rate = self._admittance(fn)
+                self.offset += dt * self.offset_rate
+        elif st == RELEASE and self._retreat is None:
+            u = (t - self.since) / g.force_ramp_s
+            self.force_ref = self._release_from * (1.0 - min_jerk(u)[0])
+            self.offset_rate = self._admittance(fn)
+            self.offset += dt * self.offset_rate
+            if u >= 1.0:
+                self._start_retreat(t, RELEASE)
+        if self._retreat is not None:
+            t0, o0 = self._retreat
+            T = g.retreat_s
+            s, ds, dds = min_jerk((t - t0) / T)
+            self.offset = o0 * (1.0 - s)
+            self.offset_rate, self.offset_acc = -o0 * ds / T, -o0 * dds / (T * T)
+            if s >= 1.0:
+                self._retreat, self.offset = None, 0.0
+                if self.state == RELEASE:
+                    self._go(t, FREE)  # LOST stays LOST: hover at the stand-off pose, no new approach
+        return self._reference(r), self._wrench(x, tau_hat_body)
+
+    def _admittance(self, fn: float) -> float:
+        """The reference's speed along n, (F_est - F_ref) / D_a, limited to the approach speed (a
+        surface that gives way must not drag the reference along faster than it came)."""
+        v = (fn - self.force_ref) / self.g.admittance_damping_n_s_m
+        lim = self.g.approach_speed_m_s
+        return max(-lim, min(lim, v))
+
+    def _reference(self, r):
+        o = self.offset
+        if o == 0.0 and self.offset_rate == 0.0 and self.offset_acc == 0.0:
+            return r
+        n = self.n
+        out = list(r)
+        out[9] += o * n[0]
+        out[10] += o * n[1]
+        out[11] += o * n[2]
+        # v_D = R_D^T d(xi_D)/dt: the offset's rate and acceleration along n, in the desired frame
+        # (the mission's contact phase is a hover: omega_D = 0, so dv_D = R_D^T d2(xi_D)/dt2)
+        for k in range(3):
+            rn = r[k] * n[0] + r[3 + k] * n[1] + r[6 + k] * n[2]  # (R_D^T n)_k
+            out[15 + k] += self.offset_rate * rn
+            out[21 + k] += self.offset_acc * rn
+        return out
+
+    def _wrench(self, x, tau_hat):
+        """-F_d n (world) as a body force, and the estimated external torque cancelled, clipped."""
+        if self.state not in (CONTACT, RELEASE) or self._retreat is not None:
+            return None
+        n, F = self.n, -self.force_ref
+        f = [F * (x[k] * n[0] + x[3 + k] * n[1] + x[6 + k] * n[2]) for k in range(3)]  # R^T (-F_d n)
+        tau = [-float(c) for c in tau_hat]
+        tn = math.sqrt(sum(c * c for c in tau))
+        lim = self.g.torque_limit_nm
+        if tn > lim:
+            tau = [c * lim / tn for c in tau]
+        return (*tau, *f)
+
+
+class ContactStats:
+    """What the summary says of a contact mission, from the force layer's own numbers (the
+    estimate: the truth is the simulator's, compared in tests and in `demo --mission contact`)."""
+
+    def __init__(self):
+        self.begun = False
+        self.n = 0
+        self.sq = 0.0  # sum of (F_est - F_ref)^2 over the hold (after the ramp)
+        self.peak = 0.0
+        self.att_sq = 0.0
+        self.att_max = 0.0
+        self.n_contact = 0
+
+    def add(self, cc: ContactController, att_err_deg: float) -> None:
+        if cc.state != CONTACT:
+            return
+        self.n_contact += 1
+        self.att_sq += att_err_deg * att_err_deg
+        self.att_max = max(self.att_max, att_err_deg)
+        self.peak = max(self.peak, cc.f_normal)
+        if cc.force_ref >= cc.force_cmd - 1e-9:  # the ramp is over: the hold
+            e = cc.f_normal - cc.force_ref
+            self.n += 1
+            self.sq += e * e
+
+    def summary(self, cc) -> dict:
+        if cc is None:
+            return {"contact_mission": False}
+        return {
+            "contact_mission": True,
+            "state": STATE_NAMES[cc.state],
+            "contacts": cc.contacts,
+            "losses": cc.losses,
+            "no_contact": cc.no_contact,
+            "contact_time_s": cc.contact_time,
+            "force_cmd_n": cc.force_cmd,
+            "force_rms_error_est_n": math.sqrt(self.sq / self.n) if self.n else math.nan,
+            "force_peak_est_n": self.peak,
+            "attitude_rms_in_contact_deg": math.sqrt(self.att_sq / self.n_contact) if self.n_contact else math.nan,
+            "attitude_max_in_contact_deg": self.att_max,
+        }
