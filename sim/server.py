@@ -56,6 +56,7 @@ class Snapshot:
     overruns: int
     contact_wrench: np.ndarray = None  # body FRD [tau; f] (N m, N) the surfaces apply (zeros: none)
     in_contact: bool = False
+    external_wrench: np.ndarray = None  # body FRD [tau; f]: contact + scripted wrenches + wind
     surfaces: tuple = ()  # the surfaces present now (sim.config.Surface)
 
 
@@ -201,6 +202,7 @@ class Simulator:
             overruns=self.overruns,
             contact_wrench=v.contact_wrench.copy(),
             in_contact=v.in_contact,
+            external_wrench=v.external_wrench.copy(),
             surfaces=tuple(v.surfaces.values()),
         )
 

@@ -68,6 +68,9 @@ class Vehicle:
         self.surfaces = {sf.name: sf for sf in surfaces}
         self.tool_tip = np.array(tool_tip, dtype=float)
         self.contact_wrench = np.zeros(6)  # body [tau; f] the surfaces applied over the last step
+        # body [tau; f] of everything but rotors and gravity over the last step: contact, scripted
+        # wrenches, wind (its world force as a body force): what an external-wrench observer sees
+        self.external_wrench = np.zeros(6)
         self.in_contact = False
 
     # -- inputs ---------------------------------------------------------------------------
@@ -105,7 +108,8 @@ class Vehicle:
             self.thrusts += (self._target - self.thrusts) * (1.0 - math.exp(-dt / self.tau))
         else:
             self.thrusts[:] = self._target
-        wrench = self.M @ self.thrusts
+        rotors = self.M @ self.thrusts
+        wrench = rotors
         force_world = np.zeros(3)
         if self._active:
             wrench, force_world = self._disturbances(wrench, force_world)
@@ -113,6 +117,10 @@ class Vehicle:
             self.contact_wrench = self._contact()
             self.in_contact = bool(np.any(self.contact_wrench != 0.0))
             wrench = wrench + self.contact_wrench
+        ext = wrench - rotors
+        if force_world.any():
+            ext[3:] += np.array(self.x[0:9]).reshape(3, 3).T @ force_world
+        self.external_wrench = ext
         V_before = self.velocity_world()
         if self.landed and not self._lifts_off(wrench, force_world):
             self._slide(wrench, force_world, dt)
