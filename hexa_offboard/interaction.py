@@ -228,8 +228,8 @@ class ContactController:
             s, ds, dds = min_jerk((t - t0) / T)
             self.offset = o0 * (1.0 - s)
             self.offset_rate, self.offset_acc = -o0 * ds / T, -o0 * dds / (T * T)
-            if s >= 1.0:
-                self._retreat, self.offset = None, 0.0
+            if t - t0 >= T:  # (not s >= 1: the quintic rounds to 1 a little before its end)
+                self._retreat, self.offset, self.offset_rate, self.offset_acc = None, 0.0, 0.0, 0.0
                 if self.state == RELEASE:
                     self._go(t, FREE)  # LOST stays LOST: hover at the stand-off pose, no new approach
         return self._reference(r), self._wrench(x, tau_hat_body)
