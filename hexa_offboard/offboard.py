@@ -314,6 +314,8 @@ class OffboardService:
             "thrust_min_N: " + ",".join(f"{x:g}" for x in self.dep.airframe.thrust_min),
             "thrust_max_N: " + ",".join(f"{x:g}" for x in self.dep.airframe.thrust_max),
         ]
+        if self.contact is not None:
+            header.append("contact_normal: " + ",".join(f"{x:.9g}" for x in self.contact.n))
         if lc.flight_log:
             self.flight_log = FlightLog(os.path.join(path, "flight.csv"), self.n, header, cols=self.log_columns)
         if lc.tlog:

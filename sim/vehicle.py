@@ -69,7 +69,8 @@ class Vehicle:
         self.tool_tip = np.array(tool_tip, dtype=float)
         self.contact_wrench = np.zeros(6)  # body [tau; f] the surfaces applied over the last step
         # body [tau; f] of everything but rotors and gravity over the last step: contact, scripted
-        # wrenches, wind (its world force as a body force): what an external-wrench observer sees
+        # wrenches, wind (its world force as a body force), the ground's force while landed: what
+        # an external-wrench observer sees
         self.external_wrench = np.zeros(6)
         self.in_contact = False
 
@@ -123,7 +124,9 @@ class Vehicle:
         self.external_wrench = ext
         V_before = self.velocity_world()
         if self.landed and not self._lifts_off(wrench, force_world):
-            self._slide(wrench, force_world, dt)
+            ground = self._slide(wrench, force_world, dt)
+            # the ground's force is external too (its levelling torque is not modelled as a torque)
+            self.external_wrench = ext + np.concatenate([np.zeros(3), np.array(self.x[0:9]).reshape(3, 3).T @ ground])
         else:
             self.landed = False
             self.x = self.body.step_flat(self.x, tuple(wrench.tolist()), dt, tuple(force_world.tolist()))
@@ -219,6 +222,8 @@ class Vehicle:
         R_level = rot_z(math.atan2(R[1, 0], R[0, 0]))
         v_body = R_level.T @ np.array([vh_new[0], vh_new[1], 0.0])
         self.x = tuple(R_level.ravel().tolist() + p.tolist() + [0.0, 0.0, 0.0] + v_body.tolist())
+        # the ground's force on the vehicle (world): what holds it at z = 0 and what friction did
+        return np.array([m * (vh_new[0] - vh[0]) / dt - Fh[0], m * (vh_new[1] - vh[1]) / dt - Fh[1], -normal])
 
     def _touch_down(self) -> None:
         x = self.x

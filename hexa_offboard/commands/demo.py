@@ -40,6 +40,14 @@ processes on the simulator's clock (deterministic, as fast as the machine allows
 Ctrl-C lands: the service lands the vehicle and the demo shows it doing so, then prints the
 summary and where the log is; a second Ctrl-C makes the service stop streaming at once.
 
+--mission contact flies config/contact_sitl.yaml instead (or --config, a contact mission): the
+vehicle pushes a tool on a wall tilted 30 deg from vertical with a 2 N normal force. It runs in
+lockstep with the simulator in this process (over UDP on 127.0.0.1), so that the simulator's
+truth can be read at every tick, and prints the force tracking against the true contact force
+(RMS and peak over the hold), the contact time, the attitude error in contact and the wrench
+estimate's error; truth.csv goes beside the flight log, and the plots include contact.png
+(docs/interaction.md).
+
 Exit codes: 0 the mission was flown and landed, 1 it was not, 2 bad configuration, 130 Ctrl-C.
 
 examples:
@@ -47,6 +55,7 @@ examples:
   hexa-offboard demo --duration 30 --json
   hexa-offboard demo --rate 500
   hexa-offboard demo --lockstep --log-dir /tmp/demo
+  hexa-offboard demo --mission contact
 """
 
 _LISTEN_RE = re.compile(r"listening on UDP ([\d.]+):(\d+)")
@@ -61,6 +70,8 @@ def add_arguments(p) -> None:
     p.add_argument("--rate", type=float, metavar="HZ", help="control rate (overrides control.rate_hz; the service must hold 500)")
     p.add_argument("--lockstep", action="store_true", help="run on the simulator's clock instead of real time")
     p.add_argument("--no-plots", action="store_true", help="do not draw the figures")
+    p.add_argument("--mission", choices=("default", "contact"), default="default",
+                   help="default: the deployment's mission; contact: push on a wall with a controlled force (config/contact_sitl.yaml unless --config)")
     p.add_argument(
         "--fc", choices=tuple(FC_OUTPUTS), default=None,
         help="the flight controller the simulator behaves like, and the output the service flies it with: "
@@ -135,6 +146,17 @@ def _expected_duration(dep) -> float:
 
 def run(args) -> int:
     from hexa_offboard.errors import ConfigError, HexaError
+
+    if getattr(args, "mission", "default") == "contact":
+        from hexa_offboard.commands.contact import run_demo
+
+        if args.config == default_config("sitl.yaml"):
+            args.config = default_config("contact_sitl.yaml")
+        for flag, value in (("--duration", args.duration), ("--rate", args.rate), ("--fc", args.fc)):
+            if value is not None:
+                raise ConfigError("not with --mission contact (its deployment sets it)", source="command line", key=flag)
+        say = (lambda s: print(s, file=sys.stderr, flush=True)) if args.json else (lambda s: print(s, flush=True))
+        return run_demo(args, say)
 
     if args.duration is not None and not args.duration > 0:
         raise ConfigError("must be > 0", source="command line", key="--duration")

@@ -21,6 +21,10 @@ write five PNG figures:
   wrench.png     the commanded torque (N m) and force (N), body FRD
   thrusts.png    every rotor's thrust against its limits, and how often rotors saturate
   timing.png     tick lateness, state age and compute time per tick (us)
+  observer.png   the external wrench estimate (body FRD), against the simulator's true external
+                 wrench when a truth.csv lies beside the log (`demo --mission contact` writes it)
+  contact.png    a contact mission's normal force: reference, estimate, truth (with truth.csv),
+                 and the force layer's state (docs/interaction.md)
 
 LOG may also be a folder of runs, such as the demo folder the demo's summary names: the newest
 run in it is plotted. A log in which the vehicle never flew under control (no tick in ACTIVE,
@@ -206,7 +210,56 @@ def make_plots(log_path: str, out_dir: str) -> list[str]:
     rate = (len(t) - 1) / (t[-1] - t[0]) if len(t) > 1 else float("nan")
     fig.suptitle(f"control loop timing ({rate:.0f} ticks/s, {int(flying.sum())} commands)")
     save(fig, "timing.png")
+    if "ext_f_x_N" in log:
+        _interaction_plots(plt, log, header, log_path, tracked, save)
     return written
+
+
+def _interaction_plots(plt, log, header, log_path, tracked, save):
+    """observer.png and (a contact mission) contact.png; the truth from truth.csv if present."""
+    from hexa_offboard.interaction import STATE_NAMES
+
+    t = log["t_s"]
+    truth = None
+    tpath = os.path.join(os.path.dirname(os.path.abspath(log_path)), "truth.csv")
+    if os.path.exists(tpath):
+        from hexa_offboard.commands.contact import aligned_truth, read_truth
+
+        truth = aligned_truth(log, read_truth(tpath))
+    fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True)
+    names = (("tau", "Nm", "torque (N m)"), ("f", "N", "force (N)"))
+    for ax, (q, unit, label) in zip(axes, names):
+        for a in "xyz":
+            line = ax.plot(t[tracked], log[f"ext_{q}_{a}_{unit}"][tracked], lw=0.9, label=f"estimate {q}_{a}")[0]
+            if truth is not None:
+                ax.plot(t[tracked], truth[f"ext_{q}_{a}_{unit}"][tracked], "--", lw=0.9, color=line.get_color(), label=f"true {q}_{a}")
+        ax.set_ylabel(label)
+        ax.legend(ncol=6, fontsize=7)
+        ax.grid(alpha=0.3)
+    axes[1].set_xlabel("t (s)")
+    fig.suptitle("external wrench, body FRD: the observer's estimate" + (" (solid) and the simulator's truth (dashed)" if truth is not None else ""))
+    save(fig, "observer.png")
+    state = log["contact_state"]
+    if not np.isfinite(state).any() or "contact_normal" not in header:
+        return
+    normal = [float(x) for x in header["contact_normal"].split(",")]
+    fig, axes = plt.subplots(2, 1, figsize=(10, 6), sharex=True, gridspec_kw={"height_ratios": [3, 1]})
+    ax = axes[0]
+    ax.plot(t, log["force_ref_N"], lw=1.2, color="k", label="reference")
+    ax.plot(t, log["force_est_N"], lw=0.9, label="estimate (observer)")
+    if truth is not None:
+        from hexa_offboard.commands.contact import true_normal_force
+
+        ax.plot(t, true_normal_force(truth, normal), "--", lw=0.9, label="true (simulator)")
+    ax.set_ylabel("normal force (N)")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    axes[1].plot(t, state, lw=0.9, drawstyle="steps-post")
+    axes[1].set_yticks(range(len(STATE_NAMES)), STATE_NAMES, fontsize=7)
+    axes[1].set_xlabel("t (s)")
+    axes[1].grid(alpha=0.3)
+    fig.suptitle("contact: normal force along the surface normal, and the force layer's state")
+    save(fig, "contact.png")
 
 
 def _why_nothing(log) -> str:
