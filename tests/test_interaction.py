@@ -347,3 +347,48 @@ def test_events_add_move_and_remove_surfaces(airframe):
 def test_bad_surfaces_and_surface_events_are_refused_naming_the_key(surfaces, events, match):
     with pytest.raises(ConfigError, match=match):
         _cfg(events, surfaces)
+
+
+# ------------------------------------------------------------------------------ the deployment
+
+
+def _contact_deployment(tmp_path, change):
+    import yaml
+
+    from hexa_offboard.config import load_deployment
+
+    with open(os.path.join(ROOT, "config", "contact_sitl.yaml"), encoding="utf-8") as fh:
+        data = yaml.safe_load(fh)
+    data["airframe"] = AIRFRAME
+    change(data)
+    path = tmp_path / "d.yaml"
+    path.write_text(yaml.safe_dump(data))
+    return load_deployment(str(path))
+
+
+def test_the_bundled_contact_deployment_reads_and_its_mission_plans_the_stand_off_pose(tmp_path):
+    from hexa_offboard.mission import Mission
+
+    dep = _contact_deployment(tmp_path, lambda d: None)
+    m = Mission(dep.mission, dep.control.interaction)
+    m.start(0.0, np.eye(4))
+    t_contact = dep.mission.takeoff_duration_s + dep.mission.trajectory.transit_s
+    assert m.phase(t_contact - 0.1) == "approach" and m.phase(t_contact + 0.1) == "contact"
+    r = m.reference_flat(t_contact + 1.0)
+    R = np.array(r[:9]).reshape(3, 3)
+    tip = np.array(r[9:12]) + R @ np.array(dep.control.interaction.tool_tip_m)
+    # the tool tip stand-off m out of the wall along its normal, the tool square to the wall
+    assert (tip - np.array([2.0, 0.0, -1.5])) @ N_WALL == pytest.approx(0.15, abs=1e-9)
+    assert np.allclose(R[:, 0], -N_WALL, atol=1e-7)
+    assert m.phase(t_contact + m.contact_budget_s + 0.1) == "retract"
+
+
+@pytest.mark.parametrize("change, match", [
+    (lambda d: d["control"].update(output="attitude_thrust"), "a contact mission flies control.output: motors"),
+    (lambda d: d["mission"]["trajectory"].update(surface_normal=[0, 0, 1]), "points down"),
+    (lambda d: d["mission"]["trajectory"].update(surface_normal=[0, 0, 0]), "non-zero"),
+    (lambda d: d["mission"]["trajectory"].update(surface_point_m=[2.0, 0.0, 0.1]), "stand-off pose is"),
+])
+def test_contact_missions_the_service_cannot_fly_are_refused_with_the_reason(tmp_path, change, match):
+    with pytest.raises(ConfigError, match=match):
+        _contact_deployment(tmp_path, change)

@@ -52,8 +52,13 @@ def mission_feasibility(dep) -> dict:
 
     af = dep.airframe
     step = ControlStep(af, dep.control.gains, gravity_vector(dep), make_output(dep.control.output, af, dep.control.attitude_thrust))
-    mission = Mission(dep.mission)
+    mission = Mission(dep.mission, dep.control.interaction)
     mission.start(0.0, np.eye(4))
+    tr = dep.mission.trajectory
+    push = None
+    if tr.type == "contact":  # in its contact phase the rotors also push the commanded force along -n
+        n = np.array(tr.surface_normal) / np.linalg.norm(tr.surface_normal)
+        push = -min(tr.force_n, dep.control.interaction.force_limit_n) * n
     t_end = mission.flight_end
     mission.begin_landing(t_end)
     t_end = mission.descent_end
@@ -66,7 +71,11 @@ def mission_feasibility(dep) -> dict:
     for t in np.arange(0.0, t_end, 1.0 / MISSION_SAMPLE_HZ):
         r = mission.reference_flat(float(t))
         x = (*r[:12], *r[12:18])  # the vehicle exactly on the reference: T_B = T_D
-        res = step.run(x, r).allocation
+        extra = None
+        if push is not None and mission.phase(float(t)) == "contact":
+            R = np.array(r[:9]).reshape(3, 3)
+            extra = (0.0, 0.0, 0.0, *(R.T @ push).tolist())
+        res = step.run(x, r, extra).allocation
         peak_rate = np.maximum(peak_rate, np.abs(r[12:15]))
         n += 1
         exact += bool(res.exact)
