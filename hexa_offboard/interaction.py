@@ -167,6 +167,13 @@ class ContactController:
         elif self.state == APPROACH:
             self._start_retreat(t, RELEASE)
 
+    def abort(self, t: float) -> None:
+        """The mission is interrupted (a landing, a failsafe descent): no ramp, the force goes at
+        once and the reference retreats to the stand-off pose, within the mission's stop time."""
+        self.engaged = False
+        if self.state in (APPROACH, CONTACT) or (self.state == RELEASE and self._retreat is None):
+            self._start_retreat(t, RELEASE)
+
     def _go(self, t, state):
         self.state, self.since = state, t
 

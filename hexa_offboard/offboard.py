@@ -606,6 +606,8 @@ class OffboardService:
             if phase == "contact" and not cc.engaged and cc.state == 0 and not self._contact_stats.begun:
                 cc.begin(now)
                 self._contact_stats.begun = True
+            elif phase == "stopping" and cc.engaged:
+                cc.abort(now)  # an interrupted mission (landing, failsafe): let go at once
             elif phase != "contact" and cc.engaged:
                 cc.end(now)
             r, extra = cc.shape(now, dt, x, r, obs.force_world, obs.r_body[:3])

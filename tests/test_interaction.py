@@ -244,6 +244,27 @@ def test_losing_the_surface_drops_the_feed_forward_at_once_and_retreats_to_the_s
     assert tuple(r2) == tuple(r)
 
 
+def test_an_interrupted_mission_lets_go_at_once_and_retreats_within_the_retreat_time():
+    g = Gains(detect_s=0.0, force_ramp_s=0.2, retreat_s=1.0)
+    cc = ContactController(g, N_WALL, 2.0, hold_s=10.0)
+    r = _hover_ref()
+    x = r[:12] + (0.0,) * 6
+    t, dt = 0.0, 0.004
+    cc.begin(t)
+    while cc.state != CONTACT or cc.force_ref < 2.0:
+        t += dt
+        cc.shape(t, dt, x, r, (0.0 if cc.offset > -0.01 else cc.force_ref + 1.0) * N_WALL, np.zeros(3))
+    cc.abort(t)
+    t += dt
+    _, w = cc.shape(t, dt, x, r, 2.0 * N_WALL, np.zeros(3))
+    assert w is None and cc.force_ref == 0.0  # no ramp down: the push ends on this tick
+    t_end = t + g.retreat_s
+    while t < t_end + dt:
+        t += dt
+        cc.shape(t, dt, x, r, np.zeros(3), np.zeros(3))
+    assert cc.state == FREE and cc.offset == 0.0 and cc.losses == 0
+
+
 def test_an_approach_that_finds_nothing_gives_up_after_max_travel():
     g = Gains(max_travel_m=0.05, approach_speed_m_s=0.05, retreat_s=0.5)
     cc = ContactController(g, N_WALL, 2.0, hold_s=1.0)

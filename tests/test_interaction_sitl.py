@@ -51,13 +51,30 @@ def _tip_depth(log, truth):
 
 @pytest.fixture(scope="module")
 def pressed(tmp_path_factory):
-    return fly_contact(CONFIG, str(tmp_path_factory.mktemp("contact")))
+    """`hexa-offboard demo --mission contact --json`, as a user runs it; then its files."""
+    import contextlib
+    import io
+    import json
+    from types import SimpleNamespace
+
+    from hexa_offboard.cli import main
+    from hexa_offboard.commands.contact import read_truth
+    from hexa_offboard.flightlog import read_flight_log
+
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        code = main(["demo", "--mission", "contact", "--config", CONFIG, "--json", "--no-plots", "--log-dir", str(tmp_path_factory.mktemp("contact"))])
+    result = json.loads(out.getvalue())
+    run_dir = os.path.dirname(result["log"])
+    with open(os.path.join(run_dir, "summary.json"), encoding="utf-8") as fh:
+        summary = json.load(fh)
+    return SimpleNamespace(code=code, summary=summary, metrics=result, log=read_flight_log(result["log"]), truth=read_truth(os.path.join(run_dir, "truth.csv")))
 
 
 def test_the_vehicle_holds_2_N_on_a_wall_tilted_30_deg_and_lands(pressed):
     run = pressed
-    s = run.service.summary_data
-    assert run.code == 0 and s["final_mode"] == "DONE", s["reason"]
+    s = run.summary
+    assert run.code == 0 and s["final_mode"] == "DONE" and run.metrics["ok"], s["reason"]
     ia, m = s["interaction"], run.metrics
     assert ia["contacts"] == 1 and ia["losses"] == 0 and ia["no_contact"] == 0
     # the hold is the commanded 5 s (the force ramp before it is not counted)
@@ -84,7 +101,8 @@ def test_the_vehicle_holds_2_N_on_a_wall_tilted_30_deg_and_lands(pressed):
     # the tip goes into the compliant surface by about F / k = 4 mm, never much more
     depth = _tip_depth(run.log, run.truth)
     assert np.nanmax(depth) == pytest.approx(2.0 / 500.0, abs=0.004)
-    # summary and log agree with the truth about the contact
+    # the demo's report is the summary's and the truth's
+    assert run.metrics["interaction"] == ia
     assert ia["contact_time_s"] == pytest.approx(m["contact_time_s"], abs=2 * STEP)
     assert np.all(run.log["force_ref_N"][np.isfinite(run.log["force_ref_N"])] <= 2.0 + 1e-9)
 

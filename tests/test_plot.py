@@ -52,7 +52,7 @@ def test_plot_accepts_the_demo_folder_the_summary_names(tmp_path, capsys):
     write_log(str(demo / "flight-20260101-120001" / "flight.csv"), flown())
     assert cli.main(["plot", str(demo)]) == 0, capsys.readouterr().err
     out = capsys.readouterr().out.split()
-    assert len(out) == 5 and all(p.startswith(str(demo / "flight-20260101-120001" / "plots")) and os.path.exists(p) for p in out)
+    assert len(out) == 6 and all(p.startswith(str(demo / "flight-20260101-120001" / "plots")) and os.path.exists(p) for p in out)
 
 
 def test_plot_of_a_log_that_never_flew_says_so_in_one_line_and_draws_nothing(tmp_path, capsys):
