@@ -99,7 +99,7 @@ class TickRow:
     def interaction(self, ext, contact) -> None:
         """The observer's estimate (body [tau; f]) and, on a contact mission, the force layer."""
         v = self.values
-        v[self.s_ext] = ext.tolist()
+        v[self.s_ext] = list(ext)
         if contact is not None:
             v[self.i_force_ref], v[self.i_force_est], v[self.i_contact] = contact.force_ref, contact.f_normal, contact.state
 

@@ -45,8 +45,11 @@ FREE, APPROACH, CONTACT, RELEASE, LOST = 0, 1, 2, 3, 4
 STATE_NAMES = ("free", "approach", "contact", "release", "lost")
 
 
-class WrenchObserver:
-    """`update(t, x)` -> the estimated external wrench [tau; f] in body FRD; `command(thrusts)`
+class WrenchObserverNumpy:
+    """The observer in numpy, one line per formula: the test oracle of `WrenchObserver` (the same
+    arithmetic unrolled into Python floats, about 6 times faster at this size).
+
+    `update(t, x)` -> the estimated external wrench [tau; f] in body FRD; `command(thrusts)`
     after each control step.
 
     x: the flat state (R row-major 9, p 3, omega 3, v 3; body twist) sampled at time t (the
@@ -120,6 +123,100 @@ class WrenchObserver:
         self.force_world = F_e
         self.r_body = np.concatenate([tau_e, R.T @ F_e])
         self._t, self._R, self._omega = t, R, omega
+        return self.r_body
+
+
+class WrenchObserver:
+    """The observer the service runs (see WrenchObserverNumpy for the contract and the formulas):
+    scalar Python, since a small numpy call costs about a microsecond and this runs every tick.
+    `r_body` is a 6-tuple [tau_e (body); f_e (body)], `force_world` a 3-tuple (world)."""
+
+    def __init__(self, mass, inertia, gravity, effectiveness, bandwidth: float, motor_time_constant: float = 0.0):
+        if not (math.isfinite(bandwidth) and bandwidth > 0.0):
+            raise ValueError(f"observer bandwidth must be > 0 rad/s, got {bandwidth}")
+        self.m = float(mass)
+        self._J = tuple(np.array(inertia, dtype=float).reshape(9).tolist())
+        self._mg = tuple((self.m * np.array(gravity, dtype=float)).tolist())
+        M = np.array(effectiveness, dtype=float)
+        self.n_rotors = M.shape[1]
+        self._M = tuple(tuple(row) for row in M.tolist())
+        self.K = float(bandwidth)
+        self.tau_m = float(motor_time_constant)
+        self.reset()
+
+    def reset(self) -> None:
+        self._t = None
+        self._cmd = [0.0] * self.n_rotors  # the command in force (motors idle before the first)
+        self._lam = None
+        self._int = [0.0] * 6
+        self.r_body = (0.0,) * 6
+        self.force_world = (0.0, 0.0, 0.0)
+        self.rejected = 0
+
+    def command(self, thrusts) -> None:
+        cmd = [float(c) for c in thrusts]
+        if len(cmd) == self.n_rotors and all(math.isfinite(c) for c in cmd):
+            self._cmd = cmd
+        else:
+            self.rejected += 1
+
+    def update(self, t: float, x):
+        if not (math.isfinite(t) and all(math.isfinite(c) for c in x)):
+            self.rejected += 1
+            return self.r_body
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = x[:9]
+        wx, wy, wz, vx, vy, vz = x[12:18]
+        J00, J01, J02, J10, J11, J12, J20, J21, J22 = self._J
+        hx = J00 * wx + J01 * wy + J02 * wz
+        hy = J10 * wx + J11 * wy + J12 * wz
+        hz = J20 * wx + J21 * wy + J22 * wz
+        m = self.m
+        Px = m * (r00 * vx + r01 * vy + r02 * vz)
+        Py = m * (r10 * vx + r11 * vy + r12 * vz)
+        Pz = m * (r20 * vx + r21 * vy + r22 * vz)
+        # J omega x omega = h x omega
+        gx, gy, gz = hy * wz - hz * wy, hz * wx - hx * wz, hx * wy - hy * wx
+        if self._t is None:
+            self._t, self._p0 = t, (hx, hy, hz, Px, Py, Pz)
+            self._lam = list(self._cmd)
+            self._prev = (r00, r01, r02, r10, r11, r12, r20, r21, r22, gx, gy, gz)
+            return self.r_body
+        dt = t - self._t
+        if not dt > 0.0:
+            return self.r_body
+        cmd, lam = self._cmd, self._lam
+        if self.tau_m > 0.0:
+            e = math.exp(-dt / self.tau_m)
+            c = self.tau_m * (1.0 - e)
+            lam_int = [ci * dt + (li - ci) * c for ci, li in zip(cmd, lam)]
+            self._lam = [ci + (li - ci) * e for ci, li in zip(cmd, lam)]
+        else:
+            lam_int = [ci * dt for ci in cmd]
+            self._lam = list(cmd)
+        W = [sum(a * b for a, b in zip(row, lam_int)) for row in self._M]
+        q00, q01, q02, q10, q11, q12, q20, q21, q22, pgx, pgy, pgz = self._prev
+        # R_mid f (trapezoid of R over the interval) and the mean gyroscopic term
+        fx, fy, fz = W[3], W[4], W[5]
+        Fx = 0.5 * ((q00 + r00) * fx + (q01 + r01) * fy + (q02 + r02) * fz)
+        Fy = 0.5 * ((q10 + r10) * fx + (q11 + r11) * fy + (q12 + r12) * fz)
+        Fz = 0.5 * ((q20 + r20) * fx + (q21 + r21) * fy + (q22 + r22) * fz)
+        I = self._int
+        rb, fw, mg = self.r_body, self.force_world, self._mg
+        I[0] += (0.5 * (pgx + gx) + rb[0]) * dt + W[0]
+        I[1] += (0.5 * (pgy + gy) + rb[1]) * dt + W[1]
+        I[2] += (0.5 * (pgz + gz) + rb[2]) * dt + W[2]
+        I[3] += (mg[0] + fw[0]) * dt + Fx
+        I[4] += (mg[1] + fw[1]) * dt + Fy
+        I[5] += (mg[2] + fw[2]) * dt + Fz
+        K = self.K
+        p0 = self._p0
+        tx, ty, tz = K * (hx - p0[0] - I[0]), K * (hy - p0[1] - I[1]), K * (hz - p0[2] - I[2])
+        ex, ey, ez = K * (Px - p0[3] - I[3]), K * (Py - p0[4] - I[4]), K * (Pz - p0[5] - I[5])
+        self.force_world = (ex, ey, ez)
+        self.r_body = (tx, ty, tz,
+                       r00 * ex + r10 * ey + r20 * ez, r01 * ex + r11 * ey + r21 * ez, r02 * ex + r12 * ey + r22 * ez)  # fmt: skip
+        self._t = t
+        self._prev = (r00, r01, r02, r10, r11, r12, r20, r21, r22, gx, gy, gz)
         return self.r_body
 
 

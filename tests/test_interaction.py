@@ -11,7 +11,7 @@ from hexa_offboard.airframe import load_airframe
 from hexa_offboard.config import DEFAULTS
 from hexa_offboard.dynamics import RigidBody, RigidBodyState
 from hexa_offboard.errors import ConfigError
-from hexa_offboard.interaction import APPROACH, CONTACT, FREE, LOST, RELEASE, ContactController, WrenchObserver
+from hexa_offboard.interaction import APPROACH, CONTACT, FREE, LOST, RELEASE, ContactController, WrenchObserver, WrenchObserverNumpy
 from hexa_offboard.se3 import rot_y
 from sim.config import config_from_data
 from sim.vehicle import GRAVITY_NED, V_STICK, Vehicle
@@ -113,7 +113,7 @@ def test_without_the_motor_lag_model_the_observer_reads_the_lag_as_a_disturbance
     wrong = []
     for k in range(600):
         if k % 4 == 0:
-            wrong.append(obs.update(k * 1e-3, x).copy())
+            wrong.append(np.array(obs.update(k * 1e-3, x)))
             cmd = hover_thrusts(airframe) + 0.5 * rng.standard_normal(airframe.n_rotors)
             obs.command(cmd)
         mid = cmd + (lam - cmd) * math.exp(-0.5e-3 / 0.02)
@@ -122,6 +122,28 @@ def test_without_the_motor_lag_model_the_observer_reads_the_lag_as_a_disturbance
     late = slice(40, None)  # after the first thrust build-up
     assert np.max(np.abs(with_lag[late])) < 0.02
     assert np.max(np.abs(np.array(wrong)[late])) > 10 * np.max(np.abs(with_lag[late]))
+
+
+def test_the_fast_observer_is_its_numpy_oracle_to_rounding(airframe):
+    """The scalar observer the service runs against the numpy one, on a random tumbling flight
+    with a non-diagonal inertia and irregular sample intervals."""
+    rng = np.random.default_rng(11)
+    J = np.array([[0.021, 0.001, -0.002], [0.001, 0.023, 0.0005], [-0.002, 0.0005, 0.038]])
+    a = WrenchObserver(airframe.mass, J, GRAVITY_NED, airframe.effectiveness, 25.0, 0.02)
+    b = WrenchObserverNumpy(airframe.mass, J, GRAVITY_NED, airframe.effectiveness, 25.0, 0.02)
+    t = 0.0
+    from hexa_offboard.se3 import exp_so3
+
+    for _ in range(300):
+        R = exp_so3(rng.normal(size=3))
+        x = (*R.ravel().tolist(), *rng.normal(size=3).tolist(), *rng.normal(size=3).tolist(), *rng.normal(size=3).tolist())
+        ra, rb = np.array(a.update(t, x)), b.update(t, x)
+        assert np.allclose(ra, rb, rtol=1e-12, atol=1e-9) and np.allclose(a.force_world, b.force_world, rtol=1e-12, atol=1e-9)
+        cmd = rng.normal(2.0, 1.0, size=airframe.n_rotors)
+        a.command(cmd)
+        b.command(cmd)
+        t += rng.uniform(0.002, 0.006)
+    assert np.max(np.abs(ra)) > 1.0  # the comparison saw large numbers, not zeros
 
 
 def test_the_observer_refuses_bad_samples_and_keeps_its_estimate(airframe):
