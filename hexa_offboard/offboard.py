@@ -639,6 +639,9 @@ class OffboardService:
         parts = [f"t {now - self.t0:6.1f} s", f"{m.mode.name}{phase}"]
         if "pos_err" in self._last and m.mode in FLYING:
             parts.append(f"err {self._last['pos_err'] * 100:5.1f} cm {self._last['att_err']:5.1f} deg")
+        cc = self.contact
+        if cc is not None and m.mode in FLYING and cc.state != 0:
+            parts.append(f"{STATE_NAMES[cc.state]} F {cc.f_normal:4.2f}/{cc.force_ref:4.2f} N")
         rate = self.measured_rate(now)
         parts.append(("  --- Hz" if rate is None else f"{rate:5.0f} Hz") + f" late p50 {self.lateness.percentile(50) * 1e6:5.0f} us")
         age = self.state_age.percentile(50)

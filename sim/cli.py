@@ -98,6 +98,9 @@ def build_config(args):
         changes["lockstep_step"] = args.lockstep_step
     if args.event:
         changes["events"] = cfg.events + tuple(parse_event_spec(e, cfg.airframe.n_rotors) for e in args.event)
+        from sim.config import check_surface_events
+
+        check_surface_events(cfg.surfaces, changes["events"], "command line")
     if args.seed is not None:
         if args.seed < 0:
             raise ConfigError("--seed must be >= 0", source="command line")

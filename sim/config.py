@@ -233,19 +233,33 @@ def surface_from_section(sec: Section, default_name: str, finish: bool = True) -
     return s
 
 
-def _check_surface_events(v, where, ctx):
-    """Every surface_move / surface_remove names a surface that exists at its time."""
-    present = {s.name for s in v["surfaces"]}
-    for ev in sorted(v["events"], key=lambda e: e.at):
+def surface_event_problem(surfaces, events) -> str | None:
+    """Why the events' surface_move / surface_remove / surface_add do not fit the surfaces
+    present at their times (in time order), or None."""
+    present = {s.name for s in surfaces}
+    for ev in sorted(events, key=lambda e: e.at):
         if ev.type == "surface_add":
             if ev.name in present:
-                raise where("events", f"surface_add at {ev.at:g} s: a surface named {short(ev.name)} already exists")
+                return f"surface_add at {ev.at:g} s: a surface named {short(ev.name)} already exists"
             present.add(ev.name)
         elif ev.type in ("surface_move", "surface_remove"):
             if ev.name not in present:
-                raise where("events", f"{ev.type} at {ev.at:g} s: no surface named {short(ev.name)} then (known: {', '.join(sorted(present)) or 'none'})")
+                return f"{ev.type} at {ev.at:g} s: no surface named {short(ev.name)} then (known: {', '.join(sorted(present)) or 'none'})"
             if ev.type == "surface_remove":
                 present.discard(ev.name)
+    return None
+
+
+def check_surface_events(surfaces, events, source: str) -> None:
+    why = surface_event_problem(surfaces, events)
+    if why:
+        raise ConfigError(why, source=source, key="--event")
+
+
+def _check_surface_events(v, where, ctx):
+    why = surface_event_problem(v["surfaces"], v["events"])
+    if why:
+        raise where("events", why)
 
 
 def _read_signing(sec: Section, name: str, values: dict, ctx: dict) -> SigningConfig:

@@ -146,8 +146,9 @@ class Vehicle:
             elif ev.type == "surface_add":
                 self.surfaces[ev.name] = ev.surface
             elif ev.type == "surface_move":
-                old = self.surfaces[ev.name]  # sim/config checked it exists then
-                self.surfaces[ev.name] = replace(old, point=ev.surface.point, normal=ev.surface.normal)
+                old = self.surfaces.get(ev.name)  # sim/config checks it exists then; never raise here
+                if old is not None:
+                    self.surfaces[ev.name] = replace(old, point=ev.surface.point, normal=ev.surface.normal)
             elif ev.type == "surface_remove":
                 self.surfaces.pop(ev.name, None)
                 if not self.surfaces:

@@ -435,3 +435,16 @@ def test_the_bundled_contact_deployment_reads_and_its_mission_plans_the_stand_of
 def test_contact_missions_the_service_cannot_fly_are_refused_with_the_reason(tmp_path, change, match):
     with pytest.raises(ConfigError, match=match):
         _contact_deployment(tmp_path, change)
+
+
+def test_surface_events_on_the_command_line_are_checked_against_the_file(tmp_path):
+    import subprocess
+    import sys
+
+    path = tmp_path / "s.yaml"
+    import yaml
+
+    path.write_text(yaml.safe_dump({"airframe": AIRFRAME, "tool_tip": [0.45, 0, 0], "surfaces": [{"name": "wall", "point": [2, 0, -1.5], "normal": [-1, 0, 0], "stiffness": 500}]}))
+    p = subprocess.run([sys.executable, "-m", "sim", "--config", str(path), "--event", "type=surface_remove at=3 name=door", "--duration", "0.1"],
+                       capture_output=True, text=True, cwd=ROOT, timeout=60)
+    assert p.returncode == 2 and "no surface named 'door'" in p.stderr and "Traceback" not in p.stderr
