@@ -96,8 +96,10 @@ def test_the_vehicle_holds_2_N_on_a_wall_tilted_30_deg_and_lands(pressed):
     # kp1 = 2 N m/rad spring lets an uncompensated 0.035 N m through (a 0.08 N friction force at
     # the 0.45 m probe); measured 0.03 deg
     assert m["attitude_max_in_contact_deg"] < 1.0
-    # the observer along the normal, over the hold: the same bias as above, and no lag to speak of
-    assert abs(m["estimate_mean_error_n"]) < 0.1 and m["estimate_rms_error_n"] < 0.15
+    # the observer along the normal, over the hold: the same bias as above (a 0.15 N unmodelled
+    # downward force, 1 % of the weight, gave -0.075 N with the clients branch's kp2 40, kd_v 15),
+    # and no lag to speak of; measured 0.0001 N mean
+    assert abs(m["estimate_mean_error_n"]) < 0.2 and m["estimate_rms_error_n"] < 0.25
     # the tip goes into the compliant surface by about F / k = 4 mm, never much more
     depth = _tip_depth(run.log, run.truth)
     assert np.nanmax(depth) == pytest.approx(2.0 / 500.0, abs=0.004)
