@@ -11,8 +11,8 @@ The rigid body's momentum, with twist T = [omega; v] and I = diag(J, m 1):
 with [tau_u; f_u] = M lambda the rotors' wrench and [tau_e; f_e] the external one. The residual
     r(t) = K ( I T(t) - I T(0) - int_0^t (model terms + applied wrench + r) ds )
 obeys dr/dt = K (W_e - r): each component is the external wrench through a first-order low pass
-of bandwidth K (rad/s), from velocities only (no differentiated acceleration, so the noise is
-that of velocity / (1/K) rather than of velocity / dt). The applied wrench is the commanded
+of bandwidth K (rad/s), from velocities only (no differentiated acceleration: white velocity
+noise sigma reaches the force estimate as K m sigma, not as m sigma / dt). The applied wrench is the commanded
 rotor thrusts through the same first-order motor lag the simulator and a real ESC have
 (time constant tau_m), integrated exactly over each interval between samples.
 
@@ -27,16 +27,19 @@ tool tip r_t (body FRD):
                 kp2 spring turns Delta into force); the estimated external torque is cancelled
                 (the tip's moment arm would otherwise tilt the vehicle by F r / kp1);
                 the feed-forward force and torque are clipped to force_limit_n / torque_limit_nm
-    release     F_d ramps to 0, then the reference returns to the pose of first contact
+    release     after hold_s (or when the mission's contact phase ends) F_d ramps to 0, then
+                the reference returns to the stand-off pose, where the approach began
     lost        the estimated normal force stayed below lost_n for lost_s in contact (the
                 surface went away): the feed-forward is dropped at once and the reference goes
-                back, by a minimum-jerk transition, to the last free-flight pose (where contact
-                was first detected); then a hover there
+                back, by a minimum-jerk transition, to the stand-off pose (the last free-flight
+                pose); then a hover there, with no new approach
+An interrupted mission (a landing, a failsafe descent) lets go at once: `abort`, no ramp.
 """
 
 from __future__ import annotations
 
 import math
+
 import numpy as np
 
 from hexa_offboard.trajectory import min_jerk

@@ -27,6 +27,7 @@ import numpy as np
 
 from hexa_offboard.config import Deployment, gravity_vector, link_warnings, machine_config
 from hexa_offboard.flightlog import FlightLog, TickRow, columns, phase_code
+from hexa_offboard.interaction import STATE_NAMES, ContactController, ContactStats, WrenchObserver
 from hexa_offboard.logfile import RecordFile, write_atomically
 from hexa_offboard.mavlink.codec import Encoder, TelemetryDecoder, ack_name
 from hexa_offboard.mavlink.connection import open_link
@@ -39,7 +40,6 @@ from hexa_offboard.autopilots import mode_command
 from hexa_offboard.service import CMD_DO_SET_MODE, FLYING, ServiceMachine
 from hexa_offboard.signing import SigningConfig, apply_signing
 from hexa_offboard.stats import Histogram
-from hexa_offboard.interaction import STATE_NAMES, ContactController, ContactStats, WrenchObserver
 from hexa_offboard.step import ControlStep
 from hexa_offboard.verdict import FlightJudge, Limits
 
