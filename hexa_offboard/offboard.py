@@ -137,7 +137,8 @@ class LockstepClock:
     pulse = True
     one_datagram_per_tick = True  # the service coalesces a tick's packets: one tick, one step
 
-    def __init__(self, step: float):
+    def __init__(self, step: float, step_markers: bool = True):
+        """`step_markers`: the simulator sends them (ours does); False: telemetry stamps only."""
         self.step = step
         self._n = 0  # datagrams sent: the simulator's steps, what its telemetry is matched against
         self._idle = 0  # ticks that sent nothing: time passes for the service's timeouts only
@@ -153,6 +154,10 @@ class LockstepClock:
         self._marker_anchor = None  # (t_a, n_a)
         self._marker_t = -math.inf  # the latest marker's time
         self._marker_silent = False  # a marker wait timed out: short waits until one comes again
+        # Until the first marker, the first datagram's wait is for that marker (its step's
+        # telemetry arrives before it, and ticking on that would set the anchor a datagram late);
+        # a simulator that sends none is known after MARKER_TIMEOUT_S, then telemetry stamps rule.
+        self._markers_absent = not step_markers
 
     def now(self) -> float:
         return (self._n + self._idle) * self.step
@@ -192,6 +197,8 @@ class LockstepClock:
             if caught:
                 self._marker_silent = False
             return caught
+        if not self._markers_absent and self._n > 0:  # the first marker decides
+            return False
         if self._k0 == -math.inf:  # no telemetry yet: wait for the first answer
             return False
         return self._stamp >= self._k0 + self._n - 1
@@ -209,11 +216,13 @@ class LockstepClock:
             # With markers the wait is for the step's end, not for a guess at it: long, unless
             # the markers have stopped (then ticks go on at the short timeout until one returns).
             markers = self._marker_anchor is not None
-            timeout = self.MARKER_TIMEOUT_S if markers and not self._marker_silent else self.REPLY_TIMEOUT_S
+            first = not markers and not self._markers_absent and self._n > 0
+            timeout = self.MARKER_TIMEOUT_S if first or (markers and not self._marker_silent) else self.REPLY_TIMEOUT_S
             try:
                 await asyncio.wait_for(self._event.wait(), timeout)
             except asyncio.TimeoutError:
                 self._marker_silent = markers  # a cut, or the simulator is gone
+                self._markers_absent = self._markers_absent or (first and self._marker_anchor is None)
         # the answer is a burst of datagrams: read all that have arrived before ticking
         for _ in range(100):
             if self._sock is None or not select.select([self._sock], [], [], 0)[0]:
