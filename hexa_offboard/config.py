@@ -232,6 +232,7 @@ FAILSAFE = Group("FailsafeConfig", "failsafe", (
     Key.number("land_timeout_s", 30.0, gt=0.0, le=3600.0, machine="land_timeout_s", doc="a landing that does not finish: stop streaming, exit 1"),
     Key.string("handover", "land", choices=("land", "hold"), machine="handover", doc="stopping while flying, the service asks the flight controller for this mode (PX4 AUTO.LAND / AUTO.LOITER, ArduPilot LAND / LOITER) until its heartbeat shows it, instead of going silent"),
     Key.number("handover_timeout_s", 3.0, gt=0.0, le=60.0, machine="handover_timeout_s", doc="how long to ask for the hand-over mode, or for a disarm after landing or after a failed handshake"),
+    Key.number("landed_disarm_wait_s", 1.0, gt=0.0, le=60.0, machine="landed_disarm_wait_s", doc="landed, but still armed this long after the disarm request (or the disarm refused): hand over to LAND as well, whose own landing disarms"),
 ), checks=(_check_failsafe,))
 
 def _check_verdict(v, where, ctx):

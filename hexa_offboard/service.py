@@ -27,7 +27,9 @@ A terminal mode stops the commands at once, but the run ends (`done`) only after
 actions: stopping while flying and still in OFFBOARD, the machine hands the vehicle over
 (failsafe.handover: AUTO.LAND or Hold) and asks until the heartbeat shows it; a vehicle the
 machine armed on the ground is disarmed, confirmed by heartbeat; each for at most
-failsafe.handover_timeout_s. Going silent instead would leave the vehicle on its last command
+failsafe.handover_timeout_s. After a landing the disarm is asked for, and if it is refused or the
+vehicle is still armed after failsafe.landed_disarm_wait_s (our landing test is a position, the
+autopilot's land detector may not agree yet), LAND is asked for as well. Going silent instead would leave the vehicle on its last command
 until the flight controller's own COM_OF_LOSS_T.
 """
 
@@ -205,6 +207,11 @@ class ServiceMachine:
             self._note(now, "warning", f"OFFBOARD request answered {name}; retrying")
         elif command == CMD_ARM_DISARM and self.mode == Mode.ARMING and result not in (RESULT_ACCEPTED, RESULT_IN_PROGRESS):
             self._note(now, "warning", f"arm request answered {name}; retrying")
+        elif command == CMD_ARM_DISARM and self.mode in TERMINAL and result not in (RESULT_ACCEPTED, RESULT_IN_PROGRESS):
+            for a in self._exit_actions:
+                if a["kind"] == "disarm" and a.get("fallback"):
+                    self._note(now, "warning", f"disarm answered {name} (the flight controller does not think it has landed)")
+                    self._fall_back(now, a)
 
     def autopilot_version(self, now: float, autopilot: int | None, flight_sw_version: int) -> None:
         """AUTOPILOT_VERSION from the flight controller: which firmware the output is checked against."""
@@ -337,7 +344,11 @@ class ServiceMachine:
             return  # someone else flies it now: never fight them
         if old in FLYING and self.mode == Mode.DONE and self._landed:
             if cfg.disarm_when_done:
-                self._exit_actions.append({"kind": "disarm", "why": "landed"})
+                # Our landing test is a position: the vehicle may still be a few centimetres up,
+                # and PX4 refuses a disarm until its land detector agrees. If it refuses, or
+                # stays armed, hand it over to LAND: its own descent ends in its automatic
+                # disarm, stabilised all the way (silence would be its offboard-loss failsafe).
+                self._exit_actions.append({"kind": "disarm", "why": "landed", "fallback": "land"})
         elif old in FLYING and self._armed:
             # stopping in the air (or not sure it is on the ground): hand over explicitly
             self._exit_actions.append({"kind": "mode", "name": cfg.handover, "why": self.mode.name})
@@ -362,12 +373,24 @@ class ServiceMachine:
             if confirmed:
                 self._note(now, "info", f"{what} confirmed by the flight controller (now {self._fc_mode or 'another mode'}, {'armed' if self._armed else 'disarmed'})")
                 self._exit_actions.remove(a)
+                if a["kind"] == "disarm":  # disarmed: a LAND asked for meanwhile has nothing left to do
+                    self._exit_actions = [b for b in self._exit_actions if not b.get("after_disarm")]
+                continue
+            if a.get("fallback") and now - a["since"] > cfg.landed_disarm_wait_s:
+                self._note(now, "warning", f"still armed {cfg.landed_disarm_wait_s:g} s after the disarm request")
+                self._fall_back(now, a)
             elif now - a["since"] > cfg.handover_timeout_s:
                 self._note(now, "warning", f"{what} not confirmed within {cfg.handover_timeout_s:g} s: its own failsafe (COM_OF_LOSS_T) is what remains")
                 self._exit_actions.remove(a)
             elif now >= a["next"]:
                 d.requests.append(("mode", a["name"]) if a["kind"] == "mode" else ("disarm",))
                 a["next"] = now + cfg.handshake_retry_s
+
+    def _fall_back(self, now: float, disarm: dict) -> None:
+        """The landed disarm did not take: ask for the fallback mode (once), keep asking to disarm."""
+        name = disarm.pop("fallback")
+        self._note(now, "info", f"hand-over to {name.upper()}: asking the flight controller (landed, but still armed)")
+        self._exit_actions.append({"kind": "mode", "name": name, "why": "landed, still armed", "since": now, "next": now, "after_disarm": True})
 
     def _watch_heartbeat(self, now, stale_for=math.inf):
         cfg = self.cfg

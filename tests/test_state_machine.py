@@ -478,3 +478,42 @@ def test_landed_and_done_disarms_until_the_heartbeat_says_disarmed():
     v.step(1.0)
     assert v.m.mode == Mode.DONE and v.m.done and not v.armed
     assert not v.requests("mode")  # on the ground: nothing to hand over
+
+
+@pytest.mark.parametrize("refuses", ["with a denied answer", "silently"])
+def test_landed_but_the_disarm_does_not_take_hands_over_to_land(refuses):
+    """The campaign's 'done while armed' runs: our landing test (a position) said landed while
+    PX4's land detector did not, so its 'Disarming denied: not landed' left the vehicle armed in
+    OFFBOARD with no setpoints until its offboard-loss failsafe. Now a refused or unconfirmed
+    disarm is followed by a hand-over to LAND, whose own landing disarms."""
+    class NotLandedYet(CooperativeFC):
+        def fc_answers(self, req):
+            if req[0] == "disarm":
+                if refuses == "with a denied answer":
+                    self.m.ack(self.t, CMD_ARM_DISARM, 4)  # MAV_RESULT_FAILED
+            else:
+                super().fc_answers(req)
+
+    v = NotLandedYet(auto_offboard=True, auto_arm=True, disarm_when_done=True, landed_disarm_wait_s=1.0, handover_timeout_s=3.0)
+    v.heartbeats = v.telemetry = True
+    v.step(3.0)
+    v.flight_complete = True
+    v.step(0.1)
+    v.landing_complete = True
+    v.step(5.0)
+    t_done = v.first(Mode.DONE)
+    modes = v.requests("mode")
+    assert modes and modes[0][1] == ("mode", "land")
+    wait = 0.0 if refuses == "with a denied answer" else 1.0
+    assert modes[0][0] == pytest.approx(t_done + wait, abs=3 * DT)  # asked on the tick after, answered, then asked
+    assert v.mode_name == "AUTO.LAND" and v.m.done
+    assert "hand-over to LAND confirmed" in " ".join(text for _, _, text in v.m.drain_log())
+
+
+def test_a_landed_disarm_that_takes_asks_for_no_land():
+    v = flying(disarm_when_done=True, landed_disarm_wait_s=0.5)
+    v.flight_complete = True
+    v.step(0.1)
+    v.landing_complete = True
+    v.step(3.0)
+    assert v.m.done and not v.armed and not v.requests("mode")
