@@ -123,6 +123,17 @@ class MavClient:
                     return m.tc1 * 1e-9
         return math.nan
 
+    def step(self, *msgs, timeout: float = 2.0) -> bool:
+        """Lockstep: one datagram (msgs + TIMESYNC), then wait for the simulator's step marker,
+        which goes to whoever sent the datagram, partner or not (a link answers only its first
+        sender: sim/config.py PARTNER_RULES). False if no marker came within `timeout`."""
+        markers = self.step_markers
+        self.send(*msgs, self.timesync_request())
+        deadline = time.monotonic() + timeout
+        while self.step_markers == markers and (remaining := deadline - time.monotonic()) > 0:
+            self.poll(min(0.05, remaining))
+        return self.step_markers > markers
+
     def of(self, kind: str) -> list:
         return [m for m in self.received if m.get_type() == kind]
 

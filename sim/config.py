@@ -50,6 +50,7 @@ class LinkConfig:
     bind: tuple[str, int]  # local address of the simulator's socket (port 0 = any free port)
     send_to: tuple[str, int] | None  # where to send before anyone has talked to us (None: wait)
     streams_hz: dict  # stream name -> Hz for this link (0 = off)
+    partner: str = "first"  # whom to answer: the first sender for good (PX4), or the latest one (opt-in)
 
 
 @dataclass(frozen=True)
@@ -200,6 +201,13 @@ def _read_rates(sec: Section, rates: dict) -> dict:
     return rates
 
 
+# PX4's UDP link takes the first sender as its partner and never changes it
+# (src/modules/mavlink/mavlink_receiver.cpp: _src_addr is set only while not yet
+# initialized); `last` answers whoever sent last, an opt-in for clients that come back from
+# a new port: it lets any process on the network take the link's telemetry.
+PARTNER_RULES = ("first", "last")
+
+
 def _read_links(sec: Section, default_rates: dict, base: dict = STREAM_DEFAULTS_HZ) -> tuple:
     """`default_rates`: the `streams` section over `base`, the defaults it started from."""
     if not sec.has("links"):
@@ -216,11 +224,12 @@ def _read_links(sec: Section, default_rates: dict, base: dict = STREAM_DEFAULTS_
         send_to = ls.raw("send_to", None)
         send_to = None if send_to is None else parse_address(ls, "send_to", ls.string("send_to"), allow_zero=False)
         rates = _read_rates(ls.section("streams", {}), _merge_gcs(str(name), default_rates, base))
+        partner = ls.string("partner", "first", choices=PARTNER_RULES)
         ls.finish()
         if bind[1] != 0 and bind in bound:
             raise ls.error("bind", f"{bind[0]}:{bind[1]} is used by another link")
         bound.add(bind)
-        links.append(LinkConfig(str(name), bind, send_to, rates))
+        links.append(LinkConfig(str(name), bind, send_to, rates, partner))
     return tuple(links)
 
 
@@ -287,7 +296,7 @@ SIMULATOR = Group("SimConfig", "simulator", (
     Key.string("pacing.lockstep_link", "companion", field="lockstep_link", doc="lockstep: the link whose datagrams move time"),
     Key.number("status_interval", 5.0, gt=0.0, doc="s (wall) between status lines"),
     Key.custom("streams", _read_streams, None, field="", shown_default="see below", shown_type="section", doc="`NAME: Hz` rates on every link (0 = off)"),
-    Key.custom("links", _read_links_key, (), shown_default="PX4 SITL's two", shown_type="section", doc="`NAME: {bind: HOST:PORT (127.0.0.1:0: any free port), send_to: HOST:PORT (where to send before anyone has talked to the link), streams: {...} (per-link rates over `streams`)}`"),
+    Key.custom("links", _read_links_key, (), shown_default="PX4 SITL's two", shown_type="section", doc="`NAME: {bind: HOST:PORT (127.0.0.1:0: any free port), send_to: HOST:PORT (where to send before anyone has talked to the link), streams: {...} (per-link rates over `streams`), partner: first (answer the first sender for good, as PX4's mavlink_receiver.cpp does) or last (answer the latest sender: opt-in)}`"),
     Key.custom("params_file", _read_params_file, None, shown_default="none", shown_type="path", doc="a QGC `.params` or MAVProxy parameter file loaded before `params` (relative to the YAML); `--params` overrides"),
     Key.custom("params", _read_params, {}, shown_default="", shown_type="section", doc="`NAME: value` initial parameter values of the profile (table below)"),
     Key.boolean("airframe_params", True, doc="start with the airframe's CA_* / THR_MDL_FAC / MPC_THR_HOVER / MAV_TYPE as fc-setup writes them (false: PX4's defaults, no rotors)"),

@@ -39,6 +39,7 @@ class Counters:
     tx_datagrams: int = 0
     tx_lost: int = 0  # dropped by the configured transmit loss
     tx_no_peer: int = 0  # nobody to send to on that link yet
+    rx_not_partner: int = 0  # valid messages from a sender other than the link's partner
     per_link: dict = field(default_factory=dict)  # link -> {"rx": n, "tx": n}
     signing: SigningCounters = field(default_factory=SigningCounters)  # every link's, summed
 
@@ -63,6 +64,7 @@ class Link:
         self.marker_encoder = signing.attach(mav.MAVLink(None, srcSystem=sysid, srcComponent=compid), (link_id + 128) % 256)
         self.reset_parser()
         self.peer = cfg.send_to
+        self.partner_known = False  # a sender became the partner (cfg.partner 'first': for good)
         self.default_interval = {n: (1.0 / hz if hz > 0 else math.inf) for n, hz in cfg.streams_hz.items()}
         self.interval = dict(self.default_interval)
         self.next_due = {n: 0.0 for n in self.interval}
@@ -204,7 +206,10 @@ class SimCore:
                 if kind.startswith("UNKNOWN_"):
                     self.counters.rx_unknown += 1  # unverifiable: must not redirect our telemetry
                     continue
-                lk.peer = addr  # answer whoever talks to us
+                if not lk.partner_known or lk.cfg.partner == "last":
+                    lk.peer, lk.partner_known = addr, True
+                elif addr != lk.peer:
+                    self.counters.rx_not_partner += 1  # handled, but never answered
                 try:
                     handle_message(self, lk, msg)
                 except Exception:  # a handler bug must not kill the receive path

@@ -70,7 +70,7 @@ def _stamps_in_step(k, slow_hz):
 def test_lockstep_clock_recognises_a_reply_wherever_it_falls_in_the_step(k0, slow_hz, fast_lost):
     """Lost telemetry must not make the clock wait out its timeout on every later tick: a reply
     stamped at the start of its step counts as much as one stamped 3 ms into it."""
-    clock = LockstepClock(STEP)
+    clock = LockstepClock(STEP, step_markers=False)  # the telemetry-stamp rule a simulator without markers gets
     for n, lost in enumerate(fast_lost, start=1):
         clock.on_send()  # our n-th datagram: the simulator handles it in step k0 + n - 1
         assert not clock._caught_up()
@@ -375,7 +375,10 @@ def test_simulator_restart_mid_flight_is_a_reboot_and_nothing_is_sent_to_the_new
     FC_LOST, before its heartbeat could say "disarmed": no command goes to the new one."""
     sims = [SimulatorThread(loopback_config(None, lockstep_step=STEP, streams=FAST_STREAMS, autopilot="px4-1.13")).start()]
     port = sims[0].addresses["companion"][1]  # the restarted one binds the port the first one held
-    links = {"companion": {"bind": f"127.0.0.1:{port}"}, "gcs": {"bind": "127.0.0.1:0"}}
+    # partner: last: the client that moves the new simulator's lockstep time while it boots
+    # (tick_simulator) talks to it first; a real rebooted PX4 would take the service, which keeps
+    # sending, as its first sender
+    links = {"companion": {"bind": f"127.0.0.1:{port}", "partner": "last"}, "gcs": {"bind": "127.0.0.1:0"}}
     cfg = loopback_config(None, lockstep_step=STEP, links=links, streams=FAST_STREAMS, autopilot="px4-1.13")
     marks = {}
 
@@ -424,7 +427,11 @@ def test_service_killed_in_flight_then_restarted(tmp_path):
     then does the handshake and flies its mission again from where the vehicle stands."""
     mission = {"takeoff": {"height_m": 2.0, "duration_s": 2.0}, "trajectory": {"type": "hover", "duration_s": 0.5}, "land": HOVER["land"]}
     params = {"COM_DISARM_LAND": 0.5, **PX4_1_14["params"]}
-    with simulator(autopilot="px4-1.14", params=params) as sim:
+    # The restarted service sends from a new port: PX4 would keep answering the first one
+    # (mavlink_receiver.cpp), so a real set-up restarts on a fixed port (PX4 SITL's 14540);
+    # here the link follows its latest sender instead (links.companion.partner: last).
+    links = {"companion": {"bind": "127.0.0.1:0", "partner": "last"}, "gcs": {"bind": "127.0.0.1:0"}}
+    with simulator(autopilot="px4-1.14", params=params, links=links) as sim:
         port = sim.addresses["companion"][1]
         path = write_deployment(tmp_path, deployment_dict("udpout:127.0.0.1:9", mission=mission, control=ATTITUDE_THRUST))
         first = _run_command(path, port, str(tmp_path / "logs"))

@@ -242,7 +242,7 @@ def test_the_fc_setup_file_flies_and_the_killed_service_is_landed_level_and_soft
         client.connect(sim.addresses["companion"])
         tilt, modes = 0.0, set()
         for _ in range(int(20.0 / STEP)):
-            client.tick()
+            assert client.step()  # the simulator's partner is the dead service: only the step marker comes back
             s = sim.snapshot()
             modes.add(s.mode)
             if not s.landed:

@@ -148,3 +148,40 @@ def test_faster_than_real_time_keeps_rates_in_simulated_time():
     finally:
         handle.stop()
         client.close()
+
+
+@pytest.mark.parametrize("partner", ["first", "last"])
+def test_a_process_sending_heartbeats_takes_no_telemetry_from_the_partner(partner):
+    """Over UDP: the companion talks first; a second process then sends a heartbeat for each of
+    the companion's datagrams. Before, the link answered whoever sent last and the intruder got
+    half the telemetry; now (PX4's rule, mavlink_receiver.cpp) it gets only the step markers its
+    own datagrams earn, unless the link opts in to following the latest sender."""
+    client, intruder = MavClient(), MavClient(sysid=42, compid=1)
+    links = {"companion": {"bind": "127.0.0.1:0", "partner": partner}, "gcs": {"bind": "127.0.0.1:0"}}
+    handle = SimulatorThread(loopback_config(None, lockstep_step=STEP, links=links)).start()
+    try:
+        client.connect(handle.addresses["companion"])
+        intruder.connect(handle.addresses["companion"])
+        for _ in range(20):
+            client.tick()
+        before = len(client.received)
+        for _ in range(50):
+            intruder.send(intruder.mav.heartbeat_encode(6, 8, 0, 0, 0))
+            markers = intruder.step_markers
+            while intruder.step_markers == markers:  # paced by the simulator's step, not a timer
+                intruder.poll(0.05)
+            client.tick()
+        intruder.poll(0.05)
+        client.poll(0.05)
+        got = [m for m in intruder.received if m.get_srcSystem() == 1]
+        if partner == "first":
+            assert got == [] and intruder.step_markers == 50
+            assert handle.snapshot().counters["rx_not_partner"] == 50
+            hz = next(l for l in handle.simulator.config.links if l.name == "companion").streams_hz["ATTITUDE_QUATERNION"]
+            assert len(client.of("ATTITUDE_QUATERNION")) >= hz * 120 * STEP - 1  # every step's, the intruder's too
+        else:
+            assert len(got) > 20 and len(client.received) - before < len(got) * 4
+    finally:
+        handle.stop()
+        client.close()
+        intruder.close()

@@ -10,6 +10,7 @@ import functools
 import math
 
 import numpy as np
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mav
@@ -187,6 +188,26 @@ def test_a_flipped_bit_in_payload_or_crc_is_a_crc_failure(frame, data):
     assert delta["rx_malformed"] == 1 and sum(delta[k] for k in KINDS) == 1
     assert not [m for m in replies if m.get_type() == "COMMAND_ACK"]
     assert_sane(core)
+
+
+@pytest.mark.parametrize("partner", ["first", "last"])
+def test_a_link_answers_its_first_sender_for_good_unless_told_to_follow(partner):
+    """Before: a link answered whoever sent last, so any process sending heartbeats at 100 Hz
+    took half the companion's telemetry. PX4 keeps its first sender (mavlink_receiver.cpp);
+    following the latest sender is an opt-in (links.NAME.partner: last)."""
+    cfg = loopback_config(None, links={"companion": {"bind": "127.0.0.1:0", "partner": partner}, "gcs": {"bind": "127.0.0.1:0"}})
+    core = SimCore(cfg)
+    hb = pack(m0.heartbeat_encode(6, 8, 0, 0, 0))
+    feed(core, hb, addr=PEER)
+    for _ in range(5):
+        delta, _ = feed(core, hb, addr=OTHER)
+        assert delta["rx_messages"] == 1  # handled either way, as PX4 handles it
+    core.advance(core.time + 1.0)
+    sent_to = {addr for link, addr, _ in core.take_outgoing() if link == "companion"}
+    if partner == "first":
+        assert sent_to == {PEER} and core.counters.rx_not_partner == 5
+    else:
+        assert sent_to == {OTHER} and core.counters.rx_not_partner == 0
 
 
 @PROPERTY
