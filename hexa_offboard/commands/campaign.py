@@ -4,8 +4,10 @@ from __future__ import annotations
 
 import json
 import os
+import signal
 import statistics
 import sys
+import threading
 import time
 
 HELP = "robustness campaign: many seeded lockstep SITL flights under sampled uncertainty, with statistics"
@@ -124,6 +126,11 @@ def _campaign(args) -> int:
 
     where = f"Dask cluster {args.cluster}" if args.cluster else f"{workers} local worker{'s' if workers != 1 else ''}"
     progress.note(f"{args.samples} runs of {spec.name} (seed {spec.seed}, runner {runner}) on {where}; writing to {out}")
+    # Ctrl-C stops the campaign even when it was started with SIGINT ignored (a shell's
+    # background job, a CI runner): Python keeps an inherited SIG_IGN, and the service's own
+    # commands (run, demo) install their handlers the same way.
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.default_int_handler)
     t0 = time.perf_counter()
     try:
         if args.cluster:
