@@ -30,7 +30,6 @@ simulator:
     gcs:
       bind: 127.0.0.1:18570
       send_to: 127.0.0.1:14550  # a GCS asks with REQUEST_DATA_STREAM or SET_MESSAGE_INTERVAL
-      streams: {SYS_STATUS: 0, EXTENDED_SYS_STATE: 0, ATTITUDE_QUATERNION: 0, LOCAL_POSITION_NED: 0, ODOMETRY: 0, HIGHRES_IMU: 0, ACTUATOR_OUTPUT_STATUS: 0}
   params:
     FS_THR_ENABLE: 0            # the simulated vehicle has no RC receiver: with the RC failsafe on,
                                 # ArduPilot refuses to arm ("PreArm: Throttle below Failsafe")

@@ -85,8 +85,12 @@ def default_links() -> tuple:
     )
 
 
-def _gcs_streams() -> dict:
+def _gcs_streams(autopilot: str | None = None) -> dict:
     rates = dict(STREAM_DEFAULTS_HZ)
+    own = getattr(profile_class(autopilot), "GCS_STREAMS_HZ", None) if autopilot else None
+    if own is not None:  # a profile whose GCS link starts from its own rates (ardupilot: none)
+        rates.update(own)
+        return rates
     rates.update(ATTITUDE_QUATERNION=10.0, LOCAL_POSITION_NED=5.0, ODOMETRY=0.0, HIGHRES_IMU=0.0, ACTUATOR_OUTPUT_STATUS=2.0)
     return rates
 
@@ -130,7 +134,7 @@ def _read_streams(sec: Section, name: str, values: dict, ctx: dict) -> dict:
 
 
 def _read_links_key(sec: Section, name: str, values: dict, ctx: dict) -> tuple:
-    return _read_links(sec, values["streams"], stream_defaults(values["autopilot"]))
+    return _read_links(sec, values["streams"], stream_defaults(values["autopilot"]), values["autopilot"])
 
 
 def _read_params(sec: Section, name: str, values: dict, ctx: dict) -> dict:
@@ -211,11 +215,11 @@ def _read_rates(sec: Section, rates: dict) -> dict:
     return rates
 
 
-def _read_links(sec: Section, default_rates: dict, base: dict = STREAM_DEFAULTS_HZ) -> tuple:
+def _read_links(sec: Section, default_rates: dict, base: dict = STREAM_DEFAULTS_HZ, autopilot: str | None = None) -> tuple:
     """`default_rates`: the `streams` section over `base`, the defaults it started from."""
     if not sec.has("links"):
         links = default_links()
-        return tuple(replace(l, streams_hz=_merge_gcs(l.name, default_rates, base)) for l in links)
+        return tuple(replace(l, streams_hz=_merge_gcs(l.name, default_rates, base, autopilot)) for l in links)
     value = sec.raw("links")
     if not isinstance(value, dict) or not value:
         raise sec.error("links", "expected a mapping of link name -> {bind, send_to, streams}")
@@ -226,7 +230,7 @@ def _read_links(sec: Section, default_rates: dict, base: dict = STREAM_DEFAULTS_
         bind = parse_address(ls, "bind", ls.string("bind", "127.0.0.1:0"))
         send_to = ls.raw("send_to", None)
         send_to = None if send_to is None else parse_address(ls, "send_to", ls.string("send_to"), allow_zero=False)
-        rates = _read_rates(ls.section("streams", {}), _merge_gcs(str(name), default_rates, base))
+        rates = _read_rates(ls.section("streams", {}), _merge_gcs(str(name), default_rates, base, autopilot))
         ls.finish()
         if bind[1] != 0 and bind in bound:
             raise ls.error("bind", f"{bind[0]}:{bind[1]} is used by another link")
@@ -235,11 +239,11 @@ def _read_links(sec: Section, default_rates: dict, base: dict = STREAM_DEFAULTS_
     return tuple(links)
 
 
-def _merge_gcs(name: str, default_rates: dict, base: dict = STREAM_DEFAULTS_HZ) -> dict:
+def _merge_gcs(name: str, default_rates: dict, base: dict = STREAM_DEFAULTS_HZ, autopilot: str | None = None) -> dict:
     # A link named 'gcs' starts from the lighter GCS rates unless the file sets defaults itself.
     if name != "gcs":
         return dict(default_rates)
-    rates = _gcs_streams()
+    rates = _gcs_streams(autopilot)
     for k, v in default_rates.items():
         if v != base[k]:
             rates[k] = v

@@ -62,7 +62,7 @@ class Link:
         self.peer = cfg.send_to
         self.default_interval = {n: (1.0 / hz if hz > 0 else math.inf) for n, hz in cfg.streams_hz.items()}
         self.interval = dict(self.default_interval)
-        self.next_due = {n: 0.0 for n in self.interval}
+        self.next_due = {n: (0.0 if math.isfinite(iv) else math.inf) for n, iv in self.interval.items()}  # a stream at 0 Hz never goes
 
     def reset_parser(self) -> None:
         """A fresh parser (after pymavlink raised); the replay state lives in the session."""

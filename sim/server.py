@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import asyncio
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -49,6 +49,7 @@ class Snapshot:
     thrusts: np.ndarray  # N
     counters: dict
     overruns: int
+    autopilot: dict = field(default_factory=dict)  # the profile's own (ardupilot: the Lua bridge's counts)
 
 
 class _LinkProtocol(asyncio.DatagramProtocol):
@@ -191,6 +192,7 @@ class Simulator:
             thrusts=v.thrusts.copy(),
             counters=core.counters.as_dict(),
             overruns=self.overruns,
+            autopilot=ap.snapshot_extra() if hasattr(ap, "snapshot_extra") else {},
         )
 
     # -- pacing ---------------------------------------------------------------------------

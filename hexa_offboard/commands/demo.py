@@ -65,12 +65,15 @@ def add_arguments(p) -> None:
         "--fc", choices=tuple(FC_OUTPUTS), default=None,
         help="the flight controller the simulator behaves like, and the output the service flies it with: "
         "px4-1.14 (attitude + 3-D thrust, from the parameter file fc-setup writes for the airframe; the default), "
-        "px4-1.13 (per-motor #139 through a pass-through mixer: no safe fallback); default: the YAML's simulator.autopilot",
+        "px4-1.13 (per-motor #139 through a pass-through mixer: no safe fallback), ardupilot (per-motor #139 through the "
+        "Lua bridge fc-setup writes, on config/ardupilot_sitl.yaml unless --config is given); default: the YAML's simulator.autopilot",
     )
 
 
 # --fc -> the output that flies it (docs/flight-controllers.md)
-FC_OUTPUTS = {"px4-1.14": "attitude_thrust", "px4-1.13": "motors"}
+FC_OUTPUTS = {"px4-1.14": "attitude_thrust", "px4-1.13": "motors", "ardupilot": "motors"}
+# --fc -> the bundled deployment flown when --config is not given (its simulator section is that profile's)
+FC_DEPLOYMENTS = {"ardupilot": "ardupilot_sitl.yaml"}
 
 
 def _prepare(args):
@@ -83,6 +86,8 @@ def _prepare(args):
     from hexa_offboard.errors import ConfigError
     from hexa_offboard.yamlcheck import load_yaml_file
 
+    if getattr(args, "fc", None) in FC_DEPLOYMENTS and args.config == default_config("sitl.yaml"):
+        args.config = default_config(FC_DEPLOYMENTS[args.fc])
     dep = load_deployment(args.config)
     data = load_yaml_file(args.config)
     if "simulator" not in data:
@@ -114,6 +119,14 @@ def _prepare(args):
 
         px4_setup.write_files(dep, os.path.join(folder, "fc"))
         data["simulator"]["params_file"] = os.path.abspath(os.path.join(folder, "fc", "px4.params"))
+    if fc == "ardupilot" and not data["simulator"].get("params_file"):
+        # the simulated ArduPilot boots from its defaults, loads the parameter file and runs the
+        # scripts from the folder fc-setup writes (the SD card's APM/scripts)
+        from hexa_offboard.fc_setup import ardupilot as ardupilot_setup
+
+        ardupilot_setup.write_files(dep, os.path.join(folder, "fc"))
+        data["simulator"].update(params_file=os.path.abspath(os.path.join(folder, "fc", "hexa_offboard.param")),
+                                 ardupilot_scripts=os.path.abspath(os.path.join(folder, "fc", "scripts")), airframe_params=False)
     path = os.path.join(folder, "deployment.yaml")
     with open(path, "w", encoding="utf-8") as fh:
         fh.write(f"# written by hexa-offboard demo from {os.path.abspath(args.config)}\n")

@@ -216,6 +216,7 @@ class ArduCopter(AutopilotProfile):
     # Copter's SRn_* defaults are all 0 (GCS_MAVLink_Parameters.cpp, APM_BUILD_COPTER_OR_HELI):
     # nothing but the 1 Hz HEARTBEAT until a client asks
     STREAMS_HZ = {name: (1.0 if name == "HEARTBEAT" else 0.0) for name in STREAM_DEFAULTS_HZ}
+    GCS_STREAMS_HZ = STREAMS_HZ  # the GCS link too: a ground station asks (REQUEST_DATA_STREAM)
     LOOP_RATE = 400.0  # SCHED_LOOP_RATE
 
     @classmethod
@@ -259,6 +260,7 @@ class ArduCopter(AutopilotProfile):
         self.gcs_last_seen = None
         self._next_fs = 0.0
         self._applied = None
+        self._outmap = (None, ((), ()))
         self.counts = {"script_messages": 0, "ignored_setpoints": 0}
         self._extra = (-math.inf, {})
         # the scripting runtime, on this vehicle's parameters and outputs
@@ -335,10 +337,10 @@ class ArduCopter(AutopilotProfile):
 
     def snapshot_extra(self) -> dict:
         """For observers (the simulator's Snapshot.autopilot): the bridge's refusal counts and
-        state, script errors, the Lua delivery counts; refreshed at most every 10 ms."""
+        state, script errors, the Lua delivery counts (about 25 us of Lua reads)."""
         t, cached = self._extra
         now = self.core.time
-        if now - t < 0.01:
+        if now == t:
             return cached
         rt = self.scripting
         out = {"mode": self.mode_name, "land_complete": self.land_complete, "script_errors": [e[2] for e in rt.errors],
@@ -684,6 +686,7 @@ class ArduCopter(AutopilotProfile):
         factors = [[mf[i][a] for a in ("roll", "pitch", "yaw", "throttle", "forward", "right")] for i in order]
         self.mixer = Mixer6DoF(factors, [mf[i]["reversible"] for i in order], self.params["MOT_YAW_HEADROOM"])
         self._motor_nums = order
+        self._outmap = (None, ((), ()))
 
     def _main_loop(self, now: float) -> None:
         p = self.params
@@ -734,12 +737,7 @@ to the parameter, which a PARAM_SET still resets it to)."""
         running = self.armed and self.spool_unlimited
         p = self.params
         expo, spin_max, spin_min = p["MOT_THST_EXPO"], p["MOT_SPIN_MAX"], p["MOT_SPIN_MIN"]
-        for j, num in enumerate(self._motor_nums):
-            chan = rt.motor_channel(num)
-            if chan is None:
-                continue
-            n = chan + 1
-            lo, trim, hi = p[f"SERVO{n}_MIN"], p[f"SERVO{n}_TRIM"], p[f"SERVO{n}_MAX"]
+        for j, chan, lo, trim, hi in self._output_map()[1]:
             if mixer.reversible[j]:
                 a = reversible_actuator(float(out[j]), expo, spin_max) if running else 0.0
                 rt.mixer_pwm[chan] = pwm_from_angle(a * 4500.0, lo, trim, hi)
@@ -747,13 +745,26 @@ to the parameter, which a PARAM_SET still resets it to)."""
                 a = spin_min + (spin_max - spin_min) * thrust_curve(max(0.0, float(out[j])), expo) if running else 0.0
                 rt.mixer_pwm[chan] = int(lo + a * (hi - lo)) if self.armed else int(lo)
 
+    def _output_map(self):
+        """(output of each vehicle motor, [(mixer row, output, SERVOn_MIN, TRIM, MAX)]) for the
+        present parameters (SERVOn_FUNCTION says which output drives which motor)."""
+        p = self.params
+        if self._outmap[0] != p.version:
+            rt = self.scripting
+            chans = [rt.motor_channel(i) for i in range(self.n)]
+            rows = []
+            for j, num in enumerate(getattr(self, "_motor_nums", ())):
+                chan = rt.motor_channel(num)
+                if chan is not None:
+                    n = chan + 1
+                    rows.append((j, chan, p[f"SERVO{n}_MIN"], p[f"SERVO{n}_TRIM"], p[f"SERVO{n}_MAX"]))
+            self._outmap = (p.version, (chans, rows))
+        return self._outmap[1]
+
     def _outputs(self, now_ms: int) -> None:
         """What each motor gets: a running override, else the mixer's PWM; through the ESC."""
         rt = self.scripting
-        cmds = []
-        for i in range(self.n):
-            chan = rt.motor_channel(i)
-            cmds.append(_esc_command(None if chan is None else rt.output_pwm(chan, now_ms)))
+        cmds = [_esc_command(None if chan is None else rt.output_pwm(chan, now_ms)) for chan in self._output_map()[0]]
         key = tuple(cmds)
         if key != self._applied:
             self._applied = key
