@@ -60,6 +60,8 @@ def hover_commands(c):
 
 
 def test_heartbeat_version_and_frame_type_as_arducopter_sends_them():
+    """ArduCopter/GCS_Mavlink.cpp (base_mode, vehicle_system_status), ArduCopter/mode.h (GUIDED 4),
+    AP_MotorsMatrix_6DoF_Scripting.cpp init (the frame type), AP_Arming_Copter.cpp motor_checks."""
     c = ApClient()
     hb = c.heartbeats()[-1]
     assert (hb.autopilot, hb.type, hb.custom_mode) == (mav.MAV_AUTOPILOT_ARDUPILOTMEGA, mav.MAV_TYPE_HEXAROTOR, 0)
@@ -82,6 +84,8 @@ def test_heartbeat_version_and_frame_type_as_arducopter_sends_them():
 
 
 def test_only_the_heartbeat_streams_until_asked():
+    """GCS_MAVLink_Parameters.cpp: Copter's SRn_* defaults are 0; its STREAM_*_msgs groups;
+    GCS_Common.cpp handle_command_set_message_interval."""
     c = ApClient()
     c.run(2.0)
     assert {m.get_type() for m in c.received_all} <= {"HEARTBEAT", "STATUSTEXT", "COMMAND_ACK"}  # SRn_* are 0 on Copter
@@ -102,6 +106,9 @@ def test_only_the_heartbeat_streams_until_asked():
 
 
 def test_modes_and_arming_rules():
+    """GCS_Common.cpp _set_mode_common (custom-mode flag), ArduCopter/mode.cpp set_mode,
+    AP_Arming_Copter.cpp (mode not armable, the RC failsafe's throttle check, the forcing magic
+    21196, disarm while landed), mode.cpp do_user_takeoff (armed only)."""
     c = ApClient(params={"FS_THR_ENABLE": 1})
     assert c.command(mav.MAV_CMD_DO_SET_MODE, 0, GUIDED) == mav.MAV_RESULT_DENIED  # no custom-mode flag
     assert c.command(mav.MAV_CMD_DO_SET_MODE, 1, 13) == mav.MAV_RESULT_FAILED  # SPORT: not flown here
@@ -119,6 +126,8 @@ def test_modes_and_arming_rules():
 
 
 def test_guided_takeoff_hover_then_land_lands_and_disarms_itself():
+    """mode_guided.cpp / takeoff.cpp (NAV_TAKEOFF), AP_Arming_Copter.cpp disarm ("we think we are
+    flying"), mode_land.cpp (LAND_SPEED, the disarm), land_detector.cpp."""
     c = ApClient()
     c.takeoff(1.5, seconds=6.0)
     p, v, _ = truth(c.core)
@@ -132,6 +141,7 @@ def test_guided_takeoff_hover_then_land_lands_and_disarms_itself():
 
 
 def test_disarm_delay_disarms_a_vehicle_that_never_took_off():
+    """ArduCopter/motors.cpp auto_disarm_check (DISARM_DELAY)."""
     c = ApClient(params={"DISARM_DELAY": 3})
     c.command(mav.MAV_CMD_DO_SET_MODE, 1, GUIDED)
     assert c.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED
@@ -142,6 +152,8 @@ def test_disarm_delay_disarms_a_vehicle_that_never_took_off():
 
 
 def test_gcs_failsafe_lands_once_the_gcs_heartbeat_stops():
+    """ArduCopter/events.cpp failsafe_gcs_check / failsafe_gcs_on_event, GCS_Common.cpp
+    handle_heartbeat (SYSID_MYGCS only), AP_Arming_Copter.cpp gcs_failsafe_check."""
     c = ApClient(params={"FS_GCS_ENABLE": 5, "FS_GCS_TIMEOUT": 2})
     hb = lambda: c.pack(c.mav.heartbeat_encode(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, 0))  # noqa: E731
     c.send(hb())
@@ -152,9 +164,20 @@ def test_gcs_failsafe_lands_once_the_gcs_heartbeat_stops():
     assert c.ap.mode == LAND and c.ap.failsafe and "GCS Failsafe" in c.statustexts()
     c.run(1.0)
     assert c.heartbeats()[-1].system_status == mav.MAV_STATE_CRITICAL
+    # disarmed, the failsafe does nothing, but it blocks arming (AP_Arming_Copter.cpp gcs_failsafe_check)
+    d = ApClient(params={"FS_GCS_ENABLE": 5, "FS_GCS_TIMEOUT": 2})
+    d.send(hb())
+    d.run(3.0)
+    assert d.ap.failsafe and not d.ap.armed and d.ap.mode == 0  # STABILIZE: no mode change while disarmed
+    d.command(mav.MAV_CMD_DO_SET_MODE, 1, GUIDED)
+    assert d.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_FAILED and "PreArm: GCS failsafe on" in d.statustexts()
+    d.run(0.2, hb)
+    assert not d.ap.failsafe and d.command(mav.MAV_CMD_COMPONENT_ARM_DISARM, 1) == mav.MAV_RESULT_ACCEPTED
 
 
 def test_the_bridges_overrides_are_what_the_motors_get_and_lapse_into_land():
+    """SRV_Channels.cpp set_output_pwm_chan_timeout (the override replaces the mixer's PWM until it
+    times out); the bridge's LAND hand-back (docs/ardupilot.md)."""
     c = ApClient()
     c.takeoff(1.5, seconds=5.0)
     hover = hover_commands(c)

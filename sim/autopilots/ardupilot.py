@@ -417,6 +417,8 @@ class ArduCopter(AutopilotProfile):
         checks = int(self.params["ARMING_CHECK"])
         if rt.errors:
             return "PreArm: Scripting: " + rt.errors[-1][2][:30]
+        if checks != 0 and self.failsafe_gcs:
+            return "PreArm: GCS failsafe on"  # AP_Arming_Copter.cpp gcs_failsafe_check (in the all-checks chain)
         rc = checks == 1 or checks & 64
         if rc and int(self.params["FS_THR_ENABLE"]) != 0 and 0 < self.params["FS_THR_VALUE"]:
             return "PreArm: Throttle below Failsafe"  # no RC receiver: the throttle input reads 0
