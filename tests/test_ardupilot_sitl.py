@@ -229,3 +229,51 @@ def test_bridge_stopped_by_ardupilot_lapses_into_guided_hold_and_the_gcs_failsaf
     assert timeout - 0.2 <= land.time - marks["cut"].time <= timeout + 0.3  # checked at 10 Hz
     assert service.machine.mode != Mode.DONE  # the companion did not land it
     assert final.landed and not final.armed and final.max_touchdown_speed < 1.0 and vz_max < 1.0
+
+
+def test_pilot_mode_change_releases_the_bridge_and_the_service_stops_commanding(tmp_path):
+    """A ground station (255/190) switches to LOITER while the service flies: the bridge ends its
+    overrides at its next run without a mode change of its own, the service sees the heartbeat out
+    of GUIDED (PILOT_TAKEOVER) and stops, and ArduPilot's LOITER (mode_loiter.cpp: its init takes
+    the present position) holds the vehicle until the GCS lands it (NAV_LAND)."""
+    data = _data("udpout:127.0.0.1:9", HOVER)
+    _, params_file, scripts = _sd_card(tmp_path, data)
+    gcs = MavClient()
+    marks = {}
+    with _sim(params_file, scripts) as sim:
+        ap = sim.simulator.core.autopilot
+        gcs.connect(sim.addresses["gcs"])
+
+        async def scenario(service):
+            await service.clock.when(active(service))
+            await service.clock.until(service.clock.now() + 1.0)
+            marks["before"] = sim.snapshot()
+            gcs.command_long(mav.MAV_CMD_DO_SET_MODE, mav.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, 5)
+            await service.clock.when(lambda: sim.snapshot().mode == "LOITER")
+            marks["loiter"] = sim.snapshot()
+            await service.clock.until(service.clock.now() + 0.02)
+            marks["released"] = (sim.snapshot(), dict(ap.scripting.active_overrides(sim.snapshot().time * 1000.0)))
+
+        port = sim.addresses["companion"][1]
+        data["link"]["connection"] = f"udpout:127.0.0.1:{port}"
+        service, code, _ = fly(tmp_path, data, scenario)
+        assert service.machine.mode == Mode.PILOT_TAKEOVER, service.machine.reason
+        # the service has stopped; time moves on with TIMESYNC-only datagrams: LOITER holds
+        client = MavClient()
+        client.connect(sim.addresses["companion"])
+        for _ in range(int(2.0 / STEP)):
+            client.tick()
+        held = sim.snapshot()
+        gcs.command_long(mav.MAV_CMD_NAV_LAND)
+        client.close()
+        vz_max = _tick_until_disarmed(sim)
+        final = sim.snapshot()
+    gcs.close()
+    before, loiter = marks["before"], marks["loiter"]
+    released, overrides = marks["released"]
+    assert before.autopilot["bridge"]["state"] == "ACTIVE" and before.mode == "GUIDED"
+    assert released.autopilot["bridge"]["state"] != "ACTIVE" and not overrides
+    assert released.autopilot["bridge"]["handbacks"] == 0 and released.autopilot["mode_changes"] == 0  # it did not fight the pilot
+    assert held.mode == "LOITER" and held.armed and not held.landed
+    np.testing.assert_allclose(held.position, loiter.position, atol=0.1)  # LOITER held where it began
+    assert final.landed and not final.armed and final.max_touchdown_speed < 1.0 and vz_max < 1.0

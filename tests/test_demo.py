@@ -60,3 +60,24 @@ def test_second_ctrl_c_stops_streaming_at_once_and_still_reports(tmp_path):
     assert "Ctrl-C again: the service stops streaming now" in out
     assert "LANDING -> INTERRUPTED: SIGINT: stopped streaming" in out and "-> DONE" not in out
     assert "interrupted by Ctrl-C; the service ended in INTERRUPTED" in out and "  log: " in out
+
+
+def test_demo_fc_ardupilot_flies_the_bundled_deployment_through_the_bridge(tmp_path):
+    """`demo --fc ardupilot` without --config: config/ardupilot_sitl.yaml, fc-setup's parameter
+    file and scripts written into the demo folder and loaded by the simulated ArduPilot (from its
+    defaults), the paper mission flown per-motor through the Lua bridge, landed and disarmed."""
+    import json
+    import subprocess
+
+    cmd = [sys.executable, "-m", "hexa_offboard", "demo", "--fc", "ardupilot", "--lockstep", "--json", "--duration", "4",
+           "--no-plots", "--log-dir", str(tmp_path / "logs")]
+    run = subprocess.run(cmd, cwd=str(tmp_path), capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr[-2000:]
+    result = json.loads(run.stdout)
+    assert result["ok"] and result["final_mode"] == "DONE" and result["verdict"] == []
+    assert result["position_rms_m"] < 0.05 and result["attitude_rms_deg"] < 1.0 and result["touchdown_speed_m_s"] < 1.0
+    (folder,) = (tmp_path / "logs").glob("demo-*")
+    deployment = (folder / "deployment.yaml").read_text()
+    assert "ardupilot_sitl.yaml" in deployment.splitlines()[0]
+    assert sorted(p.name for p in (folder / "fc" / "scripts").iterdir()) == ["hexa_6dof_frame.lua", "hexa_offboard_bridge.lua"]
+    assert (folder / "fc" / "hexa_offboard.param").exists()
