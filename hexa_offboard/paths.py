@@ -17,3 +17,15 @@ def default_config(relative: str) -> str:
     if os.path.exists(local):
         return local
     return os.path.join(BUNDLED_CONFIG_DIR, relative)
+
+
+# The bundled SITL deployment per simulator profile when the user gives no --config: a profile
+# whose parameters and service settings differ from config/sitl.yaml's (PX4) has its own file.
+FC_SITL_CONFIGS = {"ardupilot": "ardupilot_sitl.yaml"}
+
+
+def sitl_config_for(fc: str | None, config: str) -> str:
+    """`config`, or the profile's own bundled file if `config` is the default config/sitl.yaml."""
+    if fc in FC_SITL_CONFIGS and config == default_config("sitl.yaml"):
+        return default_config(FC_SITL_CONFIGS[fc])
+    return config

@@ -19,7 +19,9 @@ Simulate the airframe and its flight controller, speaking MAVLink 2 over UDP lik
 system 1, component 1, HEARTBEAT with MAV_TYPE_HEXAROTOR / MAV_AUTOPILOT_PX4 and PX4's custom
 modes, telemetry streams, the parameter protocol. --fc picks the firmware it behaves like:
 px4-1.14 (default: SET_ATTITUDE_TARGET with thrust_body, PX4's attitude/rate loops, control
-allocator and failsafe; #139 ignored) or px4-1.13 (#139 through a group-0 pass-through mixer).
+allocator and failsafe; #139 ignored), px4-1.13 (#139 through a group-0 pass-through mixer) or
+ardupilot (ArduCopter 4.5 with the 6-DoF scripting frame, running fc-setup's frame script and
+per-motor Lua bridge in a real Lua 5.4; without --config it flies config/ardupilot_sitl.yaml).
 
 Defaults (config/sitl.yaml): the companion link binds 127.0.0.1:14580 and sends to
 127.0.0.1:14540 (run the service with udpin:127.0.0.1:14540); the GCS link binds 127.0.0.1:18570
@@ -35,6 +37,7 @@ examples:
   hexa-offboard sim --event 'type=impulse at=10 force=0,3,0 duration=0.1' --event 'type=rotor_failure at=20 rotor=4'
   python -m sim --lockstep --lockstep-step 0.004
   hexa-offboard sim --fc px4-1.14 --params fc/px4.params
+  hexa-offboard sim --fc ardupilot
 """
 
 DEFAULT_CONFIG = default_config("sitl.yaml")
@@ -65,6 +68,9 @@ def build_config(args):
     from hexa_offboard.yamlcheck import Section
     from sim.config import load_config, parse_address, parse_event_spec
 
+    from hexa_offboard.paths import sitl_config_for
+
+    args.config = sitl_config_for(args.fc, args.config)  # --fc ardupilot: config/ardupilot_sitl.yaml
     cfg = load_config(args.config)
     changes: dict = {}
     if args.fc is not None or args.params is not None:

@@ -141,6 +141,14 @@ def test_sim_command_line_picks_the_profile_and_the_file(dep, tmp_path):
     with pytest.raises(ConfigError, match="COM_OBL_ACT"):  # a 1.13 parameter in a file run as 1.14
         sim_yaml.write_text(f"airframe: {AIRFRAME}\nsimulator: {{autopilot: px4-1.13, params: {{COM_OBL_ACT: 1}}}}\n")
         build_config(parser.parse_args(["--config", str(sim_yaml), "--fc", "px4-1.14"]))
+    # --fc ardupilot without --config: config/sitl.yaml's PX4 parameters would be refused, so the
+    # bundled config/ardupilot_sitl.yaml is flown; a --config given is kept
+    cfg = build_config(parser.parse_args(["--fc", "ardupilot"]))
+    assert cfg.autopilot == "ardupilot" and cfg.params["FS_THR_ENABLE"] == 0
+    mine = tmp_path / "mine.yaml"  # a PX4 deployment of the user's own, run as ardupilot: refused
+    mine.write_text(f"airframe: {AIRFRAME}\nsimulator: {{params: {{COM_OBL_RC_ACT: 4}}}}\n")
+    with pytest.raises(ConfigError, match="COM_OBL_RC_ACT"):
+        build_config(parser.parse_args(["--config", str(mine), "--fc", "ardupilot"]))
 
 
 def test_a_measured_thrust_table_gets_a_fitted_thr_mdl_fac():

@@ -12,7 +12,7 @@ import sys
 import time
 
 from hexa_offboard.childproc import Child
-from hexa_offboard.paths import default_config
+from hexa_offboard.paths import default_config, sitl_config_for
 
 HELP = "fly the default mission against the loopback simulator and report how well it tracked"
 DESCRIPTION = """\
@@ -72,8 +72,6 @@ def add_arguments(p) -> None:
 
 # --fc -> the output that flies it (docs/flight-controllers.md)
 FC_OUTPUTS = {"px4-1.14": "attitude_thrust", "px4-1.13": "motors", "ardupilot": "motors"}
-# --fc -> the bundled deployment flown when --config is not given (its simulator section is that profile's)
-FC_DEPLOYMENTS = {"ardupilot": "ardupilot_sitl.yaml"}
 
 
 def _prepare(args):
@@ -86,8 +84,7 @@ def _prepare(args):
     from hexa_offboard.errors import ConfigError
     from hexa_offboard.yamlcheck import load_yaml_file
 
-    if getattr(args, "fc", None) in FC_DEPLOYMENTS and args.config == default_config("sitl.yaml"):
-        args.config = default_config(FC_DEPLOYMENTS[args.fc])
+    args.config = sitl_config_for(getattr(args, "fc", None), args.config)  # --fc ardupilot: config/ardupilot_sitl.yaml
     dep = load_deployment(args.config)
     data = load_yaml_file(args.config)
     if "simulator" not in data:
