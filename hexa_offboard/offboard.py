@@ -147,11 +147,17 @@ class LockstepClock:
         self._event = None
         self._sock = None
         # Step markers (sim/server.py): the simulator's time at the end of each step it took on one
-        # of our datagrams. The first one anchors the mapping (its step answers the datagram we
-        # had just sent); the step of our n-th datagram then ends at t_a + (n - n_a) step, so a
-        # lost or late marker can never be taken for the one we wait for.
+        # of our datagrams. The first one anchors the mapping: it answers our first datagram (the
+        # simulator answers every one, in order), so the step of our n-th datagram ends at
+        # t_a + (n - n_a) step with n_a = 1, and a lost or late marker can never be taken for the
+        # one we wait for. (Anchoring on the datagrams sent by the time the first marker arrives
+        # is wrong by one whenever that marker took longer than REPLY_TIMEOUT_S: every later tick
+        # then ran a step early, on the previous step's telemetry.) If our first datagrams were
+        # lost (no simulator yet) the anchor is late: a wait then times out although a marker came
+        # after our latest datagram, and the mapping is re-anchored on it (exact: nothing in flight).
         self._marker_anchor = None  # (t_a, n_a)
         self._marker_t = -math.inf  # the latest marker's time
+        self._marker_n = 0  # datagrams sent when the latest marker arrived
         self._marker_silent = False  # a marker wait timed out: short waits until one comes again
 
     def now(self) -> float:
@@ -180,8 +186,10 @@ class LockstepClock:
     def on_step_marker(self, t: float) -> None:
         """The simulator finished a step (ending at simulated time t) and sent all it produced."""
         if self._marker_anchor is None:
-            self._marker_anchor = (t, self._n)
-        self._marker_t = max(self._marker_t, t)
+            self._marker_anchor = (t, 1)
+        if t >= self._marker_t:
+            self._marker_t = t
+            self._marker_n = self._n
         if self._event is not None and self._caught_up():
             self._event.set()
 
@@ -213,7 +221,12 @@ class LockstepClock:
             try:
                 await asyncio.wait_for(self._event.wait(), timeout)
             except asyncio.TimeoutError:
-                self._marker_silent = markers  # a cut, or the simulator is gone
+                if markers and self._marker_n == self._n:
+                    # a marker came after our latest datagram, yet not the awaited one: the
+                    # anchor is late (early datagrams lost); the latest marker answers the latest
+                    self._marker_anchor = (self._marker_t, self._n)
+                else:
+                    self._marker_silent = markers  # a cut, or the simulator is gone
         # the answer is a burst of datagrams: read all that have arrived before ticking
         for _ in range(100):
             if self._sock is None or not select.select([self._sock], [], [], 0)[0]:

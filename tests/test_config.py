@@ -289,7 +289,8 @@ def test_machine_config_defaults_and_values_come_from_the_declaration(tmp_path):
                "handshake.retry_s": 0.7, "handshake.timeout_s": 12.0, "handshake.disarm_when_done": False,
                "failsafe.telemetry_timeout_s": 0.6, "failsafe.telemetry_lost_s": 3.0, "failsafe.on_telemetry_loss": "descend",
                "failsafe.on_fc_lost": "descend", "failsafe.on_signal": "stop", "failsafe.land_timeout_s": 40.0,
-               "control.output": "attitude_thrust", "failsafe.handover": "hold", "failsafe.handover_timeout_s": 5.0}
+               "control.output": "attitude_thrust", "failsafe.handover": "hold", "failsafe.handover_timeout_s": 5.0,
+               "mission.takeoff.height_m": 2.5}
     assert set(changed) == {p for p, _ in machine_keys}
     data = copy.deepcopy(BASE)
     for path, value in changed.items():

@@ -336,3 +336,35 @@ def test_run_warns_when_it_listens_on_every_interface(tmp_path):
     service, code, lines = fly(tmp_path, data)
     assert service.machine.mode == Mode.FC_LOST and code == 1
     assert any("listens on every interface (it resolves to 0.0.0.0)" in line for line in lines)
+
+
+def test_lockstep_clock_maps_markers_to_datagrams_whatever_arrives_when():
+    """The first step marker answers our first datagram, however many we had sent by the time it
+    arrived (a loaded machine: the first answer later than REPLY_TIMEOUT_S); anchoring on the
+    datagrams sent at its arrival ran every later tick one step early. If the first datagrams
+    were lost, a timed-out wait after which a marker did arrive re-anchors on that marker."""
+    step = 0.004
+    clock = LockstepClock(step)
+    clock.on_send()
+    clock.on_send()  # the first wait gave up before any marker: datagram 2 is out
+    clock.on_step_marker(1.000)  # datagram 1's step
+    assert not clock._caught_up()  # datagram 2's marker is still to come
+    clock.on_step_marker(1.004)
+    assert clock._caught_up()
+    clock.on_send()
+    assert not clock._caught_up()
+    clock.on_step_marker(1.008)
+    assert clock._caught_up()
+
+    lost = LockstepClock(step)
+    lost.MARKER_TIMEOUT_S = 0.0  # the wait below gives up at once: no wall time in this test
+    for _ in range(3):
+        lost.on_send()  # datagrams 1 and 2 never reached a simulator
+    lost.on_step_marker(2.000)  # it answers datagram 3, but is taken for datagram 1's
+    assert not lost._caught_up()
+    asyncio.run(lost.wait_until(0.0))  # times out with that marker after our latest datagram
+    assert lost._caught_up() and not lost._marker_silent
+    lost.on_send()
+    assert not lost._caught_up()
+    lost.on_step_marker(2.004)
+    assert lost._caught_up()
