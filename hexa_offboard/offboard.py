@@ -148,11 +148,17 @@ class LockstepClock:
         self._event = None
         self._sock = None
         # Step markers (sim/server.py): the simulator's time at the end of each step it took on one
-        # of our datagrams. The first one anchors the mapping (its step answers the datagram we
-        # had just sent); the step of our n-th datagram then ends at t_a + (n - n_a) step, so a
-        # lost or late marker can never be taken for the one we wait for.
+        # of our datagrams. The first one anchors the mapping: it answers our first datagram (the
+        # simulator answers every one, in order), so the step of our n-th datagram ends at
+        # t_a + (n - n_a) step with n_a = 1, and a lost or late marker can never be taken for the
+        # one we wait for. (Anchoring on the datagrams sent by the time the first marker arrives
+        # is wrong by one whenever that marker took longer than REPLY_TIMEOUT_S: every later tick
+        # then ran a step early, on the previous step's telemetry.) If our first datagrams were
+        # lost (no simulator yet) the anchor is late: a wait then times out although a marker came
+        # after our latest datagram, and the mapping is re-anchored on it (exact: nothing in flight).
         self._marker_anchor = None  # (t_a, n_a)
         self._marker_t = -math.inf  # the latest marker's time
+        self._marker_n = 0  # datagrams sent when the latest marker arrived
         self._marker_silent = False  # a marker wait timed out: short waits until one comes again
         # Until the first marker, the first datagram's wait is for that marker (its step's
         # telemetry arrives before it, and ticking on that would set the anchor a datagram late);
@@ -185,8 +191,10 @@ class LockstepClock:
     def on_step_marker(self, t: float) -> None:
         """The simulator finished a step (ending at simulated time t) and sent all it produced."""
         if self._marker_anchor is None:
-            self._marker_anchor = (t, self._n)
-        self._marker_t = max(self._marker_t, t)
+            self._marker_anchor = (t, 1)
+        if t >= self._marker_t:
+            self._marker_t = t
+            self._marker_n = self._n
         if self._event is not None and self._caught_up():
             self._event.set()
 
@@ -221,7 +229,12 @@ class LockstepClock:
             try:
                 await asyncio.wait_for(self._event.wait(), timeout)
             except asyncio.TimeoutError:
-                self._marker_silent = markers  # a cut, or the simulator is gone
+                if markers and self._marker_n == self._n:
+                    # a marker came after our latest datagram, yet not the awaited one: the
+                    # anchor is late (early datagrams lost); the latest marker answers the latest
+                    self._marker_anchor = (self._marker_t, self._n)
+                else:
+                    self._marker_silent = markers  # a cut, or the simulator is gone
                 self._markers_absent = self._markers_absent or (first and self._marker_anchor is None)
         # the answer is a burst of datagrams: read all that have arrived before ticking
         for _ in range(100):
@@ -287,6 +300,7 @@ class OffboardService:
         self.tracked_ticks = 0
         self._last = {}  # latest numbers for the status line
         self._ref_att = ((), ())  # the logged reference attitude and its quaternion
+        self._ground = None  # NED position where the autopilot's own take-off began (HandshakePlan.takeoff_first)
         self.log_columns = columns(self.n, self.output.columns)
         self.row = TickRow(self.log_columns, self.n)
 
@@ -362,7 +376,7 @@ class OffboardService:
             hb = ev.data
             if self.encoder.target_system == 0:
                 self.encoder.target_system = self.decoder.fc_system_id
-            self.machine.heartbeat(rx_time, hb.armed, hb.offboard, hb.mode_name(), hb.autopilot, hb.failsafe)
+            self.machine.heartbeat(rx_time, hb.armed, hb.offboard, hb.mode_name(), hb.autopilot, hb.failsafe, hb.active)
         elif kind == "ack":
             command, result = ev.data
             self.machine.ack(rx_time, command, result, ack_name(result))
@@ -421,11 +435,14 @@ class OffboardService:
         elif kind == "version":
             self._send(enc.request_autopilot_version())
         elif kind == "offboard":
-            self._send(enc.set_mode_offboard())
+            hb = self.decoder.heartbeat
+            self._send(enc.command_long(CMD_DO_SET_MODE, *mode_command(hb.autopilot if hb else None, "offboard")))
         elif kind == "arm":
             self._send(enc.arm(True))
         elif kind == "disarm":
-            self._send(enc.arm(False))
+            self._send(enc.arm(False, force=req[1:] == ("force",)))
+        elif kind == "takeoff":
+            self._send(enc.takeoff(req[1]))
         elif kind == "mode":
             hb = self.decoder.heartbeat
             self._send(enc.command_long(CMD_DO_SET_MODE, *mode_command(hb.autopilot if hb else None, req[1])))
@@ -535,12 +552,16 @@ class OffboardService:
         age = None if state is None else now - state.rx_time
         flight_complete = mission.flight is not None and mission.flight_complete(now)
         landing_complete = mission.landing is not None and state is not None and age <= self.dep.telemetry.max_state_age_s and mission.landing_complete(now, state.p)
-        d = m.tick(now, age, flight_complete, landing_complete)
+        takeoff_complete = self._ground is not None and state is not None and age <= self.dep.telemetry.max_state_age_s and m.plan.takeoff_reached(
+            self._ground[2] - float(state.p[2]), -float(state.R[2] @ state.v), self.dep.mission.takeoff_height_m)
+        d = m.tick(now, age, flight_complete, landing_complete, takeoff_complete)
         for req in d.requests:
             self._request(now, req)
+        if d.mark_ground:  # the autopilot takes off itself from here: the mission's take-off point
+            self._ground = state.p.copy()
         if d.begin_mission:
-            mission.start(now, _pose(state))
-            self.judge.start(float(state.p[2]))
+            mission.start(now, _pose(state), ground=self._ground)
+            self.judge.start(float(state.p[2] if self._ground is None else self._ground[2]))
             self._event(now, "info", f"mission planned from {np.round(state.p, 3).tolist()} m (NED)")
         if d.begin_landing:
             mission.begin_landing(now)

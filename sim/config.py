@@ -86,8 +86,12 @@ def default_links() -> tuple:
     )
 
 
-def _gcs_streams() -> dict:
+def _gcs_streams(autopilot: str | None = None) -> dict:
     rates = dict(STREAM_DEFAULTS_HZ)
+    own = getattr(profile_class(autopilot), "GCS_STREAMS_HZ", None) if autopilot else None
+    if own is not None:  # a profile whose GCS link starts from its own rates (ardupilot: none)
+        rates.update(own)
+        return rates
     rates.update(ATTITUDE_QUATERNION=10.0, LOCAL_POSITION_NED=5.0, ODOMETRY=0.0, HIGHRES_IMU=0.0, ACTUATOR_OUTPUT_STATUS=2.0)
     return rates
 
@@ -131,7 +135,7 @@ def _read_streams(sec: Section, name: str, values: dict, ctx: dict) -> dict:
 
 
 def _read_links_key(sec: Section, name: str, values: dict, ctx: dict) -> tuple:
-    return _read_links(sec, values["streams"], stream_defaults(values["autopilot"]))
+    return _read_links(sec, values["streams"], stream_defaults(values["autopilot"]), values["autopilot"])
 
 
 def _read_params(sec: Section, name: str, values: dict, ctx: dict) -> dict:
@@ -175,6 +179,17 @@ def params_file_values(path: str, autopilot: str) -> dict:
     return out
 
 
+def _read_scripts(sec: Section, name: str, values: dict, ctx: dict) -> str:
+    """`fc-setup`, or a folder of *.lua (the SD card's APM/scripts) made absolute."""
+    value = sec.string(name, "fc-setup")
+    if value == "fc-setup":
+        return value
+    path = value if os.path.isabs(value) else os.path.join(ctx["base_dir"], value)
+    if not os.path.isdir(path):
+        raise sec.error(name, f"not a folder: {short(path)} (give the folder of *.lua scripts, or fc-setup)")
+    return os.path.abspath(path)
+
+
 def _read_events(sec: Section, name: str, values: dict, ctx: dict) -> tuple:
     return tuple(event_from_section(e, ctx["airframe"].n_rotors) for e in sec.list_of_sections(name, []))
 
@@ -208,11 +223,11 @@ def _read_rates(sec: Section, rates: dict) -> dict:
 PARTNER_RULES = ("first", "last")
 
 
-def _read_links(sec: Section, default_rates: dict, base: dict = STREAM_DEFAULTS_HZ) -> tuple:
+def _read_links(sec: Section, default_rates: dict, base: dict = STREAM_DEFAULTS_HZ, autopilot: str | None = None) -> tuple:
     """`default_rates`: the `streams` section over `base`, the defaults it started from."""
     if not sec.has("links"):
         links = default_links()
-        return tuple(replace(l, streams_hz=_merge_gcs(l.name, default_rates, base)) for l in links)
+        return tuple(replace(l, streams_hz=_merge_gcs(l.name, default_rates, base, autopilot)) for l in links)
     value = sec.raw("links")
     if not isinstance(value, dict) or not value:
         raise sec.error("links", "expected a mapping of link name -> {bind, send_to, streams}")
@@ -223,7 +238,7 @@ def _read_links(sec: Section, default_rates: dict, base: dict = STREAM_DEFAULTS_
         bind = parse_address(ls, "bind", ls.string("bind", "127.0.0.1:0"))
         send_to = ls.raw("send_to", None)
         send_to = None if send_to is None else parse_address(ls, "send_to", ls.string("send_to"), allow_zero=False)
-        rates = _read_rates(ls.section("streams", {}), _merge_gcs(str(name), default_rates, base))
+        rates = _read_rates(ls.section("streams", {}), _merge_gcs(str(name), default_rates, base, autopilot))
         partner = ls.string("partner", "first", choices=PARTNER_RULES)
         ls.finish()
         if bind[1] != 0 and bind in bound:
@@ -233,11 +248,11 @@ def _read_links(sec: Section, default_rates: dict, base: dict = STREAM_DEFAULTS_
     return tuple(links)
 
 
-def _merge_gcs(name: str, default_rates: dict, base: dict = STREAM_DEFAULTS_HZ) -> dict:
+def _merge_gcs(name: str, default_rates: dict, base: dict = STREAM_DEFAULTS_HZ, autopilot: str | None = None) -> dict:
     # A link named 'gcs' starts from the lighter GCS rates unless the file sets defaults itself.
     if name != "gcs":
         return dict(default_rates)
-    rates = _gcs_streams()
+    rates = _gcs_streams(autopilot)
     for k, v in default_rates.items():
         if v != base[k]:
             rates[k] = v
@@ -302,6 +317,7 @@ SIMULATOR = Group("SimConfig", "simulator", (
     Key.boolean("airframe_params", True, doc="start with the airframe's CA_* / THR_MDL_FAC / MPC_THR_HOVER / MAV_TYPE as fc-setup writes them (false: PX4's defaults, no rotors)"),
     Key.boolean("global_position", True, doc="the autopilot has a global position (GPS): Hold and Return can run (false: an indoor vehicle)"),
     Key.boolean("px4_lockstep_scheduler", False, field="lockstep_scheduler", doc="px4-1.13 built with PX4's lockstep scheduler (SITL): #139 is dropped"),
+    Key.custom("ardupilot_scripts", _read_scripts, "fc-setup", shown_type="string", doc="ardupilot: the Lua scripts on the simulated SD card: `fc-setup` (what `hexa-offboard fc-setup --fc ardupilot` generates for this deployment file, or for the airframe alone in a standalone simulator file) or a folder of `*.lua` (relative to the YAML)"),
     FAULTS,
     Key.custom("events", _read_events, (), shown_default="[]", shown_type="list", doc="scripted events (below)"),
     Key.custom("signing", _read_signing, SigningConfig(), items=SIGNING_KEYS, shown_default="off", shown_type="section", doc="MAVLink 2 signing on every link (section \"Signing\" below)"),

@@ -94,6 +94,20 @@ def test_the_command_writes_the_files_and_refuses_an_unknown_flight_controller(t
     assert "unknown flight controller 'betaflight' (known: px4" in capsys.readouterr().err
 
 
+def test_the_command_writes_the_ardupilot_files(tmp_path, capsys):
+    """`fc-setup --fc ardupilot` from the command line: the SD card's scripts and the parameter
+    file (their content: tests/test_ardupilot_frame.py, test_ardupilot_bridge.py)."""
+    cfg = write_deployment(tmp_path, deployment_dict("/dev/ttyUSB0,921600"))
+    out = tmp_path / "sd"
+    assert cli.main(["fc-setup", "--fc", "ardupilot", "--config", cfg, "--out", str(out)]) == 0
+    assert "wrote" in capsys.readouterr().out
+    assert sorted(os.listdir(out)) == ["hexa_offboard.param", "scripts"]
+    assert sorted(os.listdir(out / "scripts")) == ["hexa_6dof_frame.lua", "hexa_offboard_bridge.lua"]
+    assert "FRAME_CLASS,16" in (out / "hexa_offboard.param").read_text()
+    assert cli.main(["fc-setup", "--fc", "betaflight", "--config", cfg]) == 2
+    assert "(known: px4, ardupilot)" in capsys.readouterr().err
+
+
 def test_the_simulator_reads_the_file_and_refuses_a_typo(dep, tmp_path):
     fc_px4.write_files(dep, tmp_path)
     path = str(tmp_path / "px4.params")
@@ -127,6 +141,14 @@ def test_sim_command_line_picks_the_profile_and_the_file(dep, tmp_path):
     with pytest.raises(ConfigError, match="COM_OBL_ACT"):  # a 1.13 parameter in a file run as 1.14
         sim_yaml.write_text(f"airframe: {AIRFRAME}\nsimulator: {{autopilot: px4-1.13, params: {{COM_OBL_ACT: 1}}}}\n")
         build_config(parser.parse_args(["--config", str(sim_yaml), "--fc", "px4-1.14"]))
+    # --fc ardupilot without --config: config/sitl.yaml's PX4 parameters would be refused, so the
+    # bundled config/ardupilot_sitl.yaml is flown; a --config given is kept
+    cfg = build_config(parser.parse_args(["--fc", "ardupilot"]))
+    assert cfg.autopilot == "ardupilot" and cfg.params["FS_THR_ENABLE"] == 0
+    mine = tmp_path / "mine.yaml"  # a PX4 deployment of the user's own, run as ardupilot: refused
+    mine.write_text(f"airframe: {AIRFRAME}\nsimulator: {{params: {{COM_OBL_RC_ACT: 4}}}}\n")
+    with pytest.raises(ConfigError, match="COM_OBL_RC_ACT"):
+        build_config(parser.parse_args(["--config", str(mine), "--fc", "ardupilot"]))
 
 
 def test_a_measured_thrust_table_gets_a_fitted_thr_mdl_fac():
