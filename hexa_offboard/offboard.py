@@ -146,6 +146,7 @@ class LockstepClock:
 
     REPLY_TIMEOUT_S = 0.01
     MARKER_TIMEOUT_S = 2.0  # a simulator that sends step markers but stops: give it this once
+    FIRST_MARKER_TIMEOUT_S = 0.5  # once: the first answer's telemetry may come ahead of its marker
     pulse = True
     one_datagram_per_tick = True  # the service coalesces a tick's packets: one tick, one step
 
@@ -165,6 +166,8 @@ class LockstepClock:
         self._marker_anchor = None  # (t_a, n_a)
         self._marker_t = -math.inf  # the latest marker's time
         self._marker_silent = False  # a marker wait timed out: short waits until one comes again
+        self._first_marker = None  # set by the first marker (wait_until waits for it once)
+        self._markerless = False  # telemetry came but no marker within FIRST_MARKER_TIMEOUT_S
 
     def now(self) -> float:
         return (self._n + self._idle) * self.step
@@ -191,8 +194,14 @@ class LockstepClock:
 
     def on_step_marker(self, t: float) -> None:
         """The simulator finished a step (ending at simulated time t) and sent all it produced."""
-        if self._marker_anchor is None:
+        anchor = self._marker_anchor
+        # A marker can never answer a datagram not sent yet: one later than our latest datagram's
+        # step proves the anchor was taken with a datagram still in flight (the first marker came
+        # after our next send) or that the simulator stepped for someone else; re-anchor on it.
+        if anchor is None or t > anchor[0] + (self._n - anchor[1] + 0.5) * self.step:
             self._marker_anchor = (t, self._n)
+        if self._first_marker is not None:
+            self._first_marker.set()
         self._marker_t = max(self._marker_t, t)
         if self._event is not None and self._caught_up():
             self._event.set()
@@ -226,6 +235,17 @@ class LockstepClock:
                 await asyncio.wait_for(self._event.wait(), timeout)
             except asyncio.TimeoutError:
                 self._marker_silent = markers  # a cut, or the simulator is gone
+        if self._marker_anchor is None and not self._markerless and self._k0 != -math.inf:
+            # The first answer's telemetry has come; its marker anchors the mapping exactly only if
+            # it arrives before we send again (a receive path that reads the socket dry, or a
+            # proxy, can deliver the telemetry a loop turn ahead of it). A simulator without
+            # markers costs this wait once, then the stamps' rule alone paces the ticks.
+            self._first_marker = asyncio.Event()
+            try:
+                await asyncio.wait_for(self._first_marker.wait(), self.FIRST_MARKER_TIMEOUT_S)
+            except asyncio.TimeoutError:
+                self._markerless = True
+            self._first_marker = None
         # the answer is a burst of datagrams: read all that have arrived before ticking
         for _ in range(100):
             if self._sock is None or not select.select([self._sock], [], [], 0)[0]:

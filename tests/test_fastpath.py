@@ -57,12 +57,14 @@ def _messages(kind, t):
         return mav.MAVLink_heartbeat_message(mav.MAV_TYPE_GCS, mav.MAV_AUTOPILOT_INVALID, 0, 0, mav.MAV_STATE_ACTIVE, 3)
     if kind == "ack":
         return mav.MAVLink_command_ack_message(511, 0)
+    if kind == "marker":  # the lockstep simulator's step marker (sim/server.py): not telemetry
+        return mav.MAVLink_system_time_message(0, t)
     if kind == "statustext":
         return mav.MAVLink_statustext_message(6, b"hello")
     return mav.MAVLink_sys_status_message(1, 1, 1, 500, 12000, -1, -1, 0, 0, 0, 0, 0, 0)
 
 
-KINDS = ["attitude", "attitude_tilted", "position", "position_zero", "odometry", "heartbeat", "gcs_heartbeat", "ack", "statustext", "sys_status"]
+KINDS = ["attitude", "attitude_tilted", "position", "position_zero", "odometry", "heartbeat", "gcs_heartbeat", "ack", "statustext", "sys_status", "marker"]
 SOURCES = ["fc", "fc", "fc", "fc_wrong_key", "fc_unsigned", "fc_other_link", "foreign", "foreign_signed"]
 DAMAGE = ["none", "none", "none", "flip", "cut", "junk_before", "junk_after", "mavlink1", "replay", "two", "bad_flags"]
 
@@ -319,6 +321,62 @@ def test_the_kernel_filter_drops_other_systems_datagrams_only():
     finally:
         rx.close()
         tx.close()
+
+
+def test_the_kernel_filter_passes_every_frame_of_the_flight_controller():
+    """Whatever the flight controller sends (each message kind, trimmed or not, signed on any
+    link, alone or with more frames behind it, the lockstep step marker too) reaches the socket."""
+    import socket
+
+    from hexa_offboard.mavlink.connection import attach_id_filter
+
+    fc = [_sender(1, 1), _sender(1, 1, KEY), _sender(1, 1, KEY, link_id=200)]
+    rx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    try:
+        rx.bind(("127.0.0.1", 0))
+        attach_id_filter(rx, 1, 1)
+        sent = []
+        for kind in KINDS:
+            for m in fc:
+                frame = _pack(_messages(kind, 1000), m)
+                for data in (frame, frame + _pack(_messages("position", 1004), m)):
+                    tx.sendto(data, rx.getsockname())
+                    sent.append(data)
+                    assert rx.recv(512) == data, (kind, len(data))  # in order, none dropped
+        assert len(sent) == 2 * len(KINDS) * len(fc)
+    finally:
+        rx.close()
+        tx.close()
+
+
+def test_a_step_marker_is_handed_on_as_pymavlinks_system_time_and_never_becomes_telemetry():
+    """The fast path leaves SYSTEM_TIME to pymavlink: the service's _on_message sees the same
+    message (time_unix_usec 0, time_boot_ms, the FC's ids) and diverts it to the lockstep clock;
+    the decoder, fed it directly, takes no state from it."""
+    for signing in ("off", "on"):
+        oracle, fast = Pipeline(False, signing, "attitude_position"), Pipeline(True, signing, "attitude_position")
+        got = {"oracle": [], "fast": []}
+        for name, p in (("oracle", oracle), ("fast", fast)):
+            inner = p.rx.slow.on_message if name == "fast" else p.rx.on_message
+            def tap(msg, addr, t, inner=inner, name=name):
+                got[name].append((msg.get_type(), msg.get_srcSystem(), msg.get_srcComponent(), msg.to_dict()))
+                inner(msg, addr, t)
+            if name == "fast":
+                p.rx.slow.on_message = tap
+            else:
+                p.rx.on_message = tap
+        fc = _sender(1, 1, KEY if signing == "on" else None)
+        datagrams = [_pack(_messages("heartbeat", 0), fc), _pack(_messages("marker", 4), fc),
+                     _pack(_messages("attitude", 4), fc) + _pack(_messages("marker", 8), fc)]  # fmt: skip
+        for k, d in enumerate(datagrams):
+            oracle.rx.feed(d, None, rx_time=k * 0.004)
+            fast.rx.feed(d, None, rx_time=k * 0.004)
+        markers = [g for g in got["fast"] if g[0] == "SYSTEM_TIME"]
+        assert markers == [g for g in got["oracle"] if g[0] == "SYSTEM_TIME"]
+        assert [(m[3]["time_unix_usec"], m[3]["time_boot_ms"], m[1], m[2]) for m in markers] == [(0, 4, 1, 1), (0, 8, 1, 1)], signing
+        assert oracle.snapshot() == fast.snapshot()
+        assert fast.decoder.accepted == oracle.decoder.accepted and fast.snapshot()["latest"] is None  # an attitude alone makes no state
 
 
 def test_the_id_filter_program_jumps_land_inside_it():

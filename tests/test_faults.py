@@ -80,6 +80,58 @@ def test_lockstep_clock_recognises_a_reply_wherever_it_falls_in_the_step(k0, slo
             assert clock._caught_up()
 
 
+def test_lockstep_clock_re_anchors_when_a_marker_proves_its_first_one_was_taken_late():
+    """The first marker anchors 'this marker answers our latest datagram'. If it came only after
+    the next send (the first reply's telemetry ended that wait a loop turn ahead of its marker),
+    the clock would count every later marker one datagram early and tick on the previous step's
+    state whenever the race went that way. A marker later than our latest datagram's step cannot
+    exist with a right anchor, so the first such marker re-anchors, and from then on each
+    datagram waits for its own marker."""
+    clock = LockstepClock(STEP)
+    clock.on_send()
+    clock.on_send()  # the second datagram leaves before the first one's marker is read
+    clock.on_step_marker(1 * STEP)  # answers datagram 1, taken for datagram 2
+    clock.on_step_marker(2 * STEP)  # answers datagram 2: one step beyond what the anchor allows
+    assert clock._marker_anchor == (2 * STEP, 2) and clock._caught_up()
+    for n in range(3, 8):
+        clock.on_send()
+        assert not clock._caught_up(), n  # the previous datagram's marker is not this one's
+        clock.on_step_marker(n * STEP)
+        assert clock._caught_up(), n
+    clock.on_send()
+    clock.on_step_marker(6 * STEP)  # a late duplicate of an earlier step moves nothing
+    assert clock._marker_anchor == (2 * STEP, 2) and not clock._caught_up()
+
+
+def test_lockstep_clock_waits_for_the_first_marker_behind_the_first_telemetry():
+    """The first reply's telemetry alone does not end the first wait while the simulator sends
+    step markers: the marker that follows it anchors on the datagram it answers. Without markers
+    the clock waits once, then goes by the telemetry stamps alone."""
+
+    async def first_tick(send_marker):
+        clock = LockstepClock(STEP)
+        clock.FIRST_MARKER_TIMEOUT_S = 30.0 if send_marker else 0.01  # the marker comes by loop turns, not time
+        clock.on_send()
+        loop = asyncio.get_running_loop()
+        loop.call_soon(clock.observe, 0.0)  # the reply's telemetry, stamped in step 0
+
+        def later(turns):  # its marker 20 loop turns behind it
+            loop.call_soon(later, turns - 1) if turns else clock.on_step_marker(STEP)
+
+        if send_marker:
+            loop.call_soon(later, 20)
+        await clock.wait_until(STEP)
+        return clock, clock._marker_anchor  # as the first tick finds it
+
+    with_markers, anchor = asyncio.run(first_tick(True))
+    assert anchor == (STEP, 1) and not with_markers._markerless
+    without, anchor = asyncio.run(first_tick(False))
+    assert anchor is None and without._markerless
+    without.on_send()
+    without.observe(STEP)  # step 1's stamp: the stamps' rule, no further marker wait
+    assert without._caught_up()
+
+
 # ---------------------------------------------------------------------------- shared pieces
 
 HOVER = {
