@@ -322,6 +322,7 @@ class SigningSession:
         self.cfg = cfg
         self.counters = counters if counters is not None else SigningCounters()
         self._key = cfg.key.reveal() if cfg.enabled else b""
+        self._keyed = hashlib.sha256(self._key)  # the key absorbed once: each check copies it (~0.35 us less a frame)
         self._streams: dict[tuple[int, int, int], int] = {}  # (link id, sysid, compid) -> last timestamp
         self._clock = signing_timestamp(now_unix)
         self._attached: weakref.WeakSet = weakref.WeakSet()
@@ -370,7 +371,9 @@ class SigningSession:
         """Replaces MAVLink.check_signature: verify first, then the timestamp rules."""
         link_id = msgbuf[-13]
         timestamp = int.from_bytes(msgbuf[-12:-6], "little")
-        digest = hashlib.sha256(self._key + bytes(msgbuf[:-6])).digest()[:6]
+        h = self._keyed.copy()  # = sha256(key + frame up to the signature), without the concatenation
+        h.update(msgbuf[:-6])
+        digest = h.digest()[:6]
         if not hmac.compare_digest(digest, bytes(msgbuf[-6:])):
             self.counters.bad_signature += 1
             self._signature_failed = True
