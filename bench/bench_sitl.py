@@ -246,12 +246,15 @@ def run(quick: bool = False) -> dict:
     if "uvloop" in loops and eventloop.resolve("auto") != "uvloop":
         loops = ("asyncio",)  # uvloop (extra `fast`) not installed
     out = {}
+    sim_all_streams = None  # the simulator's CPU at 1 kHz with every stream at 1 kHz: the sim rows' baseline
     for rate in rates:
         base = fly(rate, flight_s, "asyncio", naive=True) if (not quick or rate == rates[0]) else None
         for loop in loops:
             rx_base = fly(rate, flight_s, loop, rx="pymavlink")
             figs = fly(rate, flight_s, loop)
             rx_base["rate_nominal"] = figs["rate_nominal"] = rate
+            if rate == 1000:
+                sim_all_streams = figs
             for metric in ("rate", "missed", "lateness", "state_age", "cpu"):
                 out[f"sitl_{rate}hz_{loop}_{metric}"] = _entry(figs, base, metric, rx_base)
     # The simulator as a flight controller with PX4's default onboard streams (attitude 50 Hz;
@@ -259,9 +262,12 @@ def run(quick: bool = False) -> dict:
     for fc in ("px4-1.13", "px4-1.14"):
         px4 = fly(1000, flight_s, loops[-1], telemetry_hz=PX4_DEFAULT_TELEMETRY_HZ, fc=fc)
         out[f"sim_1khz_physics_{fc.replace('-', '_').replace('.', '')}_cpu"] = {
-            "median": px4["sim_cpu_pct"], "p99": None, "unit": "%core", "baseline_median": None, "target": 40.0,
+            "median": px4["sim_cpu_pct"], "p99": None, "unit": "%core", "target": 40.0,
+            "baseline_median": None if sim_all_streams is None else sim_all_streams["sim_cpu_pct"],
             "note": f"python -m sim as {fc} (config/sitl.yaml's streams, attitude/position at {PX4_DEFAULT_TELEMETRY_HZ:g} Hz) while the "
-                    f"service commands at 1 kHz ({px4['rate_hz']:.0f} Hz achieved); {1e4 * px4['sim_cpu_pct'] / 1000:.0f} us of simulator CPU per 1 ms physics step",
+                    f"service commands at 1 kHz ({px4['rate_hz']:.0f} Hz achieved); {1e4 * px4['sim_cpu_pct'] / 1000:.0f} us of simulator CPU per 1 ms physics step; "
+                    f"baseline: the same simulator in this run's sitl_1000hz_{loops[-1]} flight (config/sitl.yaml's autopilot), attitude and position at 1 kHz (the issue-8 set-up, "
+                    f"{sim_all_streams['rate_hz'] if sim_all_streams else float('nan'):.0f} Hz commanded achieved)",
         }  # fmt: skip
     return out
 
