@@ -183,7 +183,11 @@ def fly(rate: float, flight_s: float, loop: str, naive: bool = False, rx: str | 
                 child.stop()
         log = read_flight_log(os.path.join(run_dir, "flight.csv"))
         t_first = float(log["t_s"][np.argmax(log["mode"] == 4)])  # service time of the ACTIVE line
-        fig = window_figures(log, 1.0 / rate, t_first + (w0 - t_active), w1 - w0)
+        try:
+            fig = window_figures(log, 1.0 / rate, t_first + (w0 - t_active), w1 - w0)
+        except RuntimeError as exc:  # e.g. the service left ACTIVE (a failsafe on a starved core): say why
+            last = [line for line in service.tail(40) if "->" in line or "error" in line.lower()][-3:]
+            raise RuntimeError(f"{exc} ({rate:g} Hz, {loop}{', rx=' + rx if rx else ''}{', naive' if naive else ''}): " + " / ".join(last)) from None
     fig["cpu_pct"] = 100.0 * (c1[0] - c0[0]) / (w1 - w0)
     fig["runqueue_ms_per_s"] = 1e3 * (c1[1] - c0[1]) / (w1 - w0)  # contention: ready, no free core
     fig["sim_cpu_pct"] = 100.0 * (s1[0] - s0[0]) / (w1 - w0)
@@ -248,20 +252,31 @@ def run(quick: bool = False) -> dict:
     out = {}
     sim_all_streams = None  # the simulator's CPU at 1 kHz with every stream at 1 kHz: the sim rows' baseline
     for rate in rates:
-        base = fly(rate, flight_s, "asyncio", naive=True) if (not quick or rate == rates[0]) else None
+        base = _attempt(fly, rate, flight_s, "asyncio", naive=True) if (not quick or rate == rates[0]) else None
         for loop in loops:
-            rx_base = fly(rate, flight_s, loop, rx="pymavlink")
-            figs = fly(rate, flight_s, loop)
-            rx_base["rate_nominal"] = figs["rate_nominal"] = rate
-            if rate == 1000:
-                sim_all_streams = figs
+            rx_base = _attempt(fly, rate, flight_s, loop, rx="pymavlink")
+            figs = _attempt(fly, rate, flight_s, loop)
             for metric in ("rate", "missed", "lateness", "state_age", "cpu"):
-                out[f"sitl_{rate}hz_{loop}_{metric}"] = _entry(figs, base, metric, rx_base)
+                name = f"sitl_{rate}hz_{loop}_{metric}"
+                if "failed" in figs:  # a row that says so, and the run goes on
+                    out[name] = {"median": None, "p99": None, "unit": "", "baseline_median": None, "target": CPU_TARGETS.get(rate) if metric == "cpu" else None,
+                                 "note": "flight failed: " + figs["failed"]}  # fmt: skip
+                    continue
+                figs["rate_nominal"] = rate
+                if "failed" not in rx_base:
+                    rx_base["rate_nominal"] = rate
+                out[name] = _entry(figs, None if base is None or "failed" in base else base, metric, None if "failed" in rx_base else rx_base)
+            if rate == 1000 and "failed" not in figs:
+                sim_all_streams = figs
     # The simulator as a flight controller with PX4's default onboard streams (attitude 50 Hz;
     # position asked for at 50 Hz too, PX4 sends 30) under a 1 kHz command stream, 1 kHz physics.
     for fc in ("px4-1.13", "px4-1.14"):
-        px4 = fly(1000, flight_s, loops[-1], telemetry_hz=PX4_DEFAULT_TELEMETRY_HZ, fc=fc)
-        out[f"sim_1khz_physics_{fc.replace('-', '_').replace('.', '')}_cpu"] = {
+        px4 = _attempt(fly, 1000, flight_s, loops[-1], telemetry_hz=PX4_DEFAULT_TELEMETRY_HZ, fc=fc)
+        name = f"sim_1khz_physics_{fc.replace('-', '_').replace('.', '')}_cpu"
+        if "failed" in px4:
+            out[name] = {"median": None, "p99": None, "unit": "%core", "baseline_median": None, "target": 40.0, "note": "flight failed: " + px4["failed"]}
+            continue
+        out[name] = {
             "median": px4["sim_cpu_pct"], "p99": None, "unit": "%core", "target": 40.0,
             "baseline_median": None if sim_all_streams is None else sim_all_streams["sim_cpu_pct"],
             "note": f"python -m sim as {fc} (config/sitl.yaml's streams, attitude/position at {PX4_DEFAULT_TELEMETRY_HZ:g} Hz) while the "
@@ -273,6 +288,15 @@ def run(quick: bool = False) -> dict:
 
 
 PX4_DEFAULT_TELEMETRY_HZ = 50.0
+
+
+def _attempt(fn, *args, **kw) -> dict:
+    """fn's figures, or {"failed": why} when a flight could not be measured (printed to stderr)."""
+    try:
+        return fn(*args, **kw)
+    except RuntimeError as exc:
+        print(f"[bench] sitl flight failed: {exc}", file=sys.stderr, flush=True)
+        return {"failed": str(exc)}
 
 
 def main(argv=None) -> None:

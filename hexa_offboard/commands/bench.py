@@ -79,7 +79,7 @@ def _loadavg() -> str:
 def run(args) -> int:
     results: dict = {}
     load0 = _loadavg()
-    skipped = []
+    skipped, failed = [], []
     t_start = time.perf_counter()
     for name, modname in SUITES:
         if args.only and name not in args.only:
@@ -93,12 +93,18 @@ def run(args) -> int:
             raise
         print(f"[bench] {name} ...", file=sys.stderr, flush=True)
         t0 = time.perf_counter()
-        results.update(module.run(quick=args.quick))
+        try:
+            results.update(module.run(quick=args.quick))
+        except Exception as exc:  # one suite's failure (a starved flight, a missing tool) must not lose the others' figures
+            results[f"{name}_suite"] = {"median": None, "p99": None, "unit": "", "baseline_median": None, "note": f"suite failed: {type(exc).__name__}: {exc}"}
+            failed.append(name)
+            print(f"[bench] {name} FAILED after {time.perf_counter() - t0:.1f} s: {type(exc).__name__}: {exc}", file=sys.stderr, flush=True)
+            continue
         print(f"[bench] {name} done in {time.perf_counter() - t0:.1f} s", file=sys.stderr, flush=True)
     elapsed = time.perf_counter() - t_start
     if args.json:
         print(json.dumps(results, indent=2, sort_keys=True))
-        return 0
+        return 1 if failed else 0
     cmd = "hexa-offboard bench" + (" --quick" if args.quick else "") + (f" --only {' '.join(args.only)}" if args.only else "")
     print(f"command: {cmd}")
     print(f"machine: {_cpu_model()}, {os.cpu_count()} cores, Python {platform.python_version()}, numpy {_numpy_version()}, {platform.platform()}")
@@ -106,5 +112,7 @@ def run(args) -> int:
     print(format_table(results))
     if skipped:
         print(f"not in this build: {', '.join(skipped)}")
+    if failed:
+        print(f"failed suites (their rows say why): {', '.join(failed)}")
     print(f"total {elapsed:.1f} s")
-    return 0
+    return 1 if failed else 0
