@@ -187,11 +187,27 @@ def fly(rate: float, flight_s: float, loop: str, naive: bool = False, rx: str | 
             fig = window_figures(log, 1.0 / rate, t_first + (w0 - t_active), w1 - w0)
         except RuntimeError as exc:  # e.g. the service left ACTIVE (a failsafe on a starved core): say why
             last = [line for line in service.tail(40) if "->" in line or "error" in line.lower()][-3:]
-            raise RuntimeError(f"{exc} ({rate:g} Hz, {loop}{', rx=' + rx if rx else ''}{', naive' if naive else ''}): " + " / ".join(last)) from None
+            raise RuntimeError(f"{exc} ({rate:g} Hz, {loop}{', rx=' + rx if rx else ''}{', naive' if naive else ''}): " + " / ".join(last) + _receive_counts(run_dir)) from None
     fig["cpu_pct"] = 100.0 * (c1[0] - c0[0]) / (w1 - w0)
     fig["runqueue_ms_per_s"] = 1e3 * (c1[1] - c0[1]) / (w1 - w0)  # contention: ready, no free core
     fig["sim_cpu_pct"] = 100.0 * (s1[0] - s0[0]) / (w1 - w0)
     return fig
+
+
+def _receive_counts(run_dir: str) -> str:
+    """What the service's summary says it received: tells a starved link from a receive-path fault."""
+    import json
+
+    try:
+        with open(os.path.join(run_dir, "summary.json")) as fh:
+            s = json.load(fh)
+    except (OSError, ValueError):
+        return ""
+    rx, link = s.get("rx", {}), s.get("link", {})
+    bad = {k: v for k, v in rx.items() if k != "frames" and v}
+    rejected = {k: v for k, v in (s.get("telemetry_rejected") or {}).items() if v}
+    return (f"; received {rx.get('frames')} frames in {link.get('rx_chunks')} datagrams, kernel drops {link.get('kernel_drops')}, "
+            f"receive counters {bad or 'clean'}, telemetry rejected {rejected or 'none'}")  # fmt: skip
 
 
 def _naive_service(argv: list[str]) -> int:
