@@ -142,6 +142,7 @@ def window_figures(log: dict, period: float, start: float, span: float) -> dict:
         "age_p99": float(np.percentile(age, 99)) if age.size else float("nan"),
         "compute_p50": float(np.percentile(comp, 50)) if comp.size else float("nan"),
         "sent_fraction": float(np.mean(log["sent"][sel])),
+        "active_fraction": min(1.0, (tw[-1] - tw[0] + period) / span),  # of the window flown in ACTIVE
     }
 
 
@@ -231,6 +232,7 @@ def _naive_service(argv: list[str]) -> int:
 
 
 CPU_TARGETS = {250: 4.0, 1000: 15.0}  # % of a core (issue 17)
+QUIET_RUNQUEUE_MS_PER_S = 20.0  # "no deadline missed on a quiet core": waited at most this for one
 
 
 def _entry(figs: dict, base: dict | None, metric: str, rx_base: dict | None = None) -> dict:
@@ -245,16 +247,30 @@ def _entry(figs: dict, base: dict | None, metric: str, rx_base: dict | None = No
     if metric == "state_age":
         return {"median": figs["age_p50"], "p99": figs["age_p99"], "unit": "us", "baseline_median": b.get("age_p50")}
     if metric == "missed":
+        quiet = figs["runqueue_ms_per_s"] <= QUIET_RUNQUEUE_MS_PER_S  # the target is for a quiet core
         return {"median": figs["missed"], "p99": None, "unit": "ticks", "baseline_median": (rx_base or {}).get("missed"), "target": 0,
+                "unjudged": None if quiet else f"no quiet core ({figs['runqueue_ms_per_s']:.0f} ms/s)",
                 "note": f"deadlines skipped in {figs['ticks']} ticks; waited {figs['runqueue_ms_per_s']:.0f} ms/s for a core (quiet core: ~0)"}  # fmt: skip
     r = rx_base or {}
     per_tick = 1e4 * figs["cpu_pct"] / figs["rate_hz"]  # us of CPU per tick, all the service's work included
-    held = figs["rate_hz"] >= 0.98 * figs["rate_nominal"]
     return {"median": figs["cpu_pct"], "p99": None, "unit": "%core", "baseline_median": r.get("cpu_pct"), "target": CPU_TARGETS.get(int(figs["rate_nominal"])),
-            "unjudged": None if held else f"rate not held ({figs['rate_hz']:.0f} Hz)",
+            "unjudged": cpu_unjudged(figs),
             "note": f"{per_tick:.0f} us of CPU per tick (baseline {1e4 * r['cpu_pct'] / r['rate_hz'] if r else float('nan'):.0f}: HEXA_OFFBOARD_RX=pymavlink, "
                     f"naive sleep {b.get('cpu_pct', float('nan')):.1f} %); tick work p50 {figs['compute_p50']:.0f} us; simulator process "
                     f"{figs['sim_cpu_pct']:.0f} % of a core; service waited {figs['runqueue_ms_per_s']:.0f} ms/s for a free core"}  # fmt: skip
+
+
+def cpu_unjudged(figs: dict) -> str | None:
+    """Why a flight's service CPU says nothing about the target, or None: a service that did not
+    keep its rate, left ACTIVE in the window (a failsafe), or skipped its commands (stale states)
+    did less work than the target is about."""
+    if figs["rate_hz"] < 0.98 * figs["rate_nominal"]:
+        return f"rate not held ({figs['rate_hz']:.0f} Hz)"
+    if figs.get("active_fraction", 1.0) < 0.95:
+        return f"ACTIVE {100 * figs['active_fraction']:.0f} % of the window"
+    if figs["sent_fraction"] < 0.95:
+        return f"commands on {100 * figs['sent_fraction']:.0f} % of ticks"
+    return None
 
 
 def run(quick: bool = False) -> dict:

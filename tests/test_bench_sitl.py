@@ -4,7 +4,7 @@ import os
 
 import numpy as np
 
-from bench.bench_sitl import cpu_seconds, window_figures, write_deployment
+from bench.bench_sitl import cpu_seconds, cpu_unjudged, window_figures, write_deployment
 from hexa_offboard.config import load_deployment
 
 
@@ -27,6 +27,25 @@ def test_window_counts_skipped_deadlines_and_keeps_only_active_ticks():
     t = log["t_s"][(log["t_s"] <= 2.0) & (log["mode"] == 4)]
     assert f["rate_hz"] == (t.size - 1) / (t[-1] - t[0])
     assert f["late_p50"] == 30.0 and f["compute_p50"] == 100.0
+
+
+def test_a_flight_that_left_active_or_skipped_commands_is_not_judged_on_its_cpu():
+    period = 0.004
+    log = _log(period, n=1000, skip=())
+    f = window_figures(log, period, start=0.2, span=3.0)  # ACTIVE through the whole window
+    f["rate_nominal"] = 250
+    assert f["active_fraction"] > 0.99 and cpu_unjudged(f) is None
+    log["mode"][log["t_s"] > 1.0] = 9.0  # a failsafe 0.8 s into the 3 s window
+    f = window_figures(log, period, start=0.2, span=3.0)
+    f["rate_nominal"] = 250
+    assert abs(f["active_fraction"] - 0.8 / 3.0) < 0.01 and "ACTIVE 27 %" in cpu_unjudged(f)
+    log = _log(period, n=1000, skip=())
+    log["sent"][::2] = 0.0  # stale states: half the ticks sent nothing
+    f = window_figures(log, period, start=0.2, span=3.0)
+    f["rate_nominal"] = 250
+    assert cpu_unjudged(f) == "commands on 50 % of ticks"
+    f["rate_nominal"] = 1000
+    assert cpu_unjudged(f) == "rate not held (250 Hz)"
 
 
 def test_late_but_caught_up_ticks_are_not_missed():
