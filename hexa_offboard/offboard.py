@@ -30,7 +30,8 @@ from hexa_offboard.flightlog import FlightLog, TickRow, columns, phase_code
 from hexa_offboard.logfile import RecordFile, write_atomically
 from hexa_offboard.mavlink.codec import Encoder, TelemetryDecoder, ack_name
 from hexa_offboard.mavlink.connection import open_link
-from hexa_offboard.mavlink.receiver import Receiver, new_mavlink
+from hexa_offboard.mavlink.fastpath import make_receiver
+from hexa_offboard.mavlink.receiver import new_mavlink
 from hexa_offboard.mavlink.tlog import TlogWriter
 from hexa_offboard.mission import Mission
 from hexa_offboard.outputs import make_output
@@ -38,13 +39,15 @@ from hexa_offboard.se3 import quat_from_rot_flat
 from hexa_offboard.autopilots import mode_command
 from hexa_offboard.service import CMD_DO_SET_MODE, FLYING, ServiceMachine
 from hexa_offboard.signing import SigningConfig, apply_signing
+from hexa_offboard.spin import SpinMargin
 from hexa_offboard.stats import Histogram
 from hexa_offboard.step import ControlStep
 from hexa_offboard.verdict import FlightJudge, Limits
 
 MSG_ID_SYSTEM_TIME = 2  # the lockstep simulator's step marker (sim/server.py)
 COARSE_MARGIN_S = 0.0012
-SPIN_MARGIN_S = 0.00008
+SPIN_MARGIN_S = 0.00008  # the most the fine wait spins (RealClock.spin learns less when it can)
+DRAIN_PER_WAIT = 256  # datagrams read per select() in the fine wait (each read also checks the time)
 MAV_STATE_STANDBY = 3
 MAV_STATE_ACTIVE = 4
 MAV_STATE_CRITICAL = 5
@@ -76,6 +79,9 @@ class RealClock:
     now = staticmethod(time.monotonic)
     _link = _transport = _sock = None
 
+    def __init__(self):
+        self.spin = SpinMargin(hi=SPIN_MARGIN_S)  # learnt from select()'s overshoot (hexa_offboard.spin)
+
     def attach(self, link) -> None:
         self._link = link
 
@@ -92,7 +98,8 @@ class RealClock:
             await asyncio.sleep(remaining - COARSE_MARGIN_S)
         else:
             await asyncio.sleep(0)  # timers, signals and the serial link run every tick
-        while (remaining := deadline - time.monotonic() - SPIN_MARGIN_S) > 0:
+        wake = deadline - self.spin.value
+        while (remaining := wake - time.monotonic()) > 0:
             sock = self._socket()
             try:
                 readable = sock is not None and select.select((sock,), (), (), remaining)[0]
@@ -102,7 +109,12 @@ class RealClock:
                 time.sleep(remaining)
                 break
             if not readable:
+                self.spin.observe(time.monotonic() - wake)
                 break
+            drain = getattr(self._link, "drain", None)
+            if drain is not None:  # read what is there now, up to the spin (hexa_offboard.mavlink.connection)
+                if drain(DRAIN_PER_WAIT, wake):
+                    continue
             # asyncio's selector loop resumes this task before the read callbacks it has just
             # queued, so yield twice; each callback reads one datagram, hence the repeat.
             await asyncio.sleep(0)
@@ -190,8 +202,13 @@ class LockstepClock:
 
     def on_step_marker(self, t: float) -> None:
         """The simulator finished a step (ending at simulated time t) and sent all it produced."""
-        if self._marker_anchor is None:
-            self._marker_anchor = (t, 1)
+        anchor = self._marker_anchor
+        if anchor is None:
+            self._marker_anchor = (t, 1)  # the simulator answers every datagram, in order
+        elif t > anchor[0] + (self._n - anchor[1] + 0.5) * self.step:
+            # A marker can never answer a datagram not sent yet: one later than our latest
+            # datagram's step means the simulator stepped for someone else too; re-anchor on it.
+            self._marker_anchor = (t, self._n)
         if t >= self._marker_t:
             self._marker_t = t
             self._marker_n = self._n
@@ -369,6 +386,8 @@ class OffboardService:
             # no later packet, genuine or forged, moves it (the link drops other sources).
             self._fc_pinned = True
             how = self.link.pin(addr)
+            if getattr(self.receiver, "kernel_filter", False) and hasattr(self.link, "filter_ids"):  # UDP: the kernel drops other systems' datagrams
+                how += "; " + self.link.filter_ids(self.decoder.fc_system_id, self.decoder.fc_component_id)
             link_id = self.decoder.fc_link_id
             ids = f"{self.decoder.fc_system_id}/{self.decoder.fc_component_id}" + (f", signing link {link_id}" if link_id is not None else "")
             self._event(rx_time, "info", f"flight controller {ids} pinned: {how}")
@@ -454,7 +473,7 @@ class OffboardService:
         self.t0 = clock.now()
         self._open_logs()
         self.machine = ServiceMachine(machine_config(self.dep), self.t0)
-        self.receiver = Receiver(self.mav, self._on_message, self.tlog, self._handler_error)
+        self.receiver = make_receiver(self.mav, self._on_message, self.tlog, self._handler_error, self.decoder, self.signing)
         ep = self.dep.link.endpoint
         self.link_datagram = ep.datagram
         loop = asyncio.get_running_loop()
@@ -572,13 +591,13 @@ class OffboardService:
         v[row.i_phase] = phase_code(mission.phase(now)) if mission.flight is not None and m.mode in FLYING else 0
         v[row.i_late] = late * 1e6
         if state is not None:
-            row.state(state, age, state.q or quat_from_rot_flat(state.R.ravel().tolist()))
+            x = state.flat  # R row-major 9, p 3, omega 3, v 3 (floats: no numpy per tick)
+            row.state(state, age, state.q or quat_from_rot_flat(x[:9]))
             if age <= self.dep.telemetry.max_state_age_s:
-                R2 = state.R[2]
-                self.judge.telemetry(float(state.p[2]), float(R2[0] * state.v[0] + R2[1] * state.v[1] + R2[2] * state.v[2]))
+                self.judge.telemetry(x[11], x[6] * x[15] + x[7] * x[16] + x[8] * x[17])  # p_d and the NED down speed (R row 3 . v)
         sent = 0
         if d.command == "idle":
-            x = None if state is None else state.R.ravel().tolist()
+            x = None if state is None else state.flat[:9]
             setpoint = self.step.idle(x)
             v[row.s_setpoint] = setpoint
             sent = self._send(self.output.pack(self.encoder, now, setpoint))
@@ -612,10 +631,8 @@ class OffboardService:
             pass
 
     def _track(self, now, state) -> bool:
-        R = state.R
-        x = (*R.ravel().tolist(), *state.p.tolist(), *state.omega.tolist(), *state.v.tolist())
         r = self.mission.reference_flat(now)
-        res = self.step.run(x, r)
+        res = self.step.run(state.flat, r)
         ok = self._send(self.output.pack(self.encoder, now, res.setpoint))
         # logging only from here on
         self.tracked_ticks += 1
@@ -688,6 +705,7 @@ class OffboardService:
             "rx": self.receiver.counters.as_dict(),
             "telemetry_rejected": rejected,
             "telemetry_accepted": self.decoder.accepted,
+            "fc_heartbeats": self.decoder.heartbeats,
             "fc_reboots": self.decoder.reboots,
             "estimator_resets": self.decoder.estimator_resets,
             "link": asdict(self.link.counters) if self.link is not None else {},

@@ -80,6 +80,68 @@ def test_lockstep_clock_recognises_a_reply_wherever_it_falls_in_the_step(k0, slo
             assert clock._caught_up()
 
 
+def _marker_offset(clock):
+    """The simulator's step end of our datagram 0 by the clock's anchor: 0 when it maps right."""
+    t_a, n_a = clock._marker_anchor
+    return round(t_a / STEP) - n_a
+
+
+def test_lockstep_clock_maps_markers_right_however_late_the_first_one_is_read():
+    """If the first marker were taken for our latest datagram and came only after the next send
+    (the first reply's telemetry ended that wait a loop turn ahead of its marker), the clock
+    would count every later marker one datagram early and tick on the previous step's state.
+    The first marker answers our first datagram (the simulator answers each, in order); a marker
+    beyond our latest datagram's step (the simulator stepped for someone else) re-anchors."""
+    clock = LockstepClock(STEP)
+    clock.on_send()
+    clock.on_send()  # the second datagram leaves before the first one's marker is read
+    clock.on_step_marker(1 * STEP)  # answers datagram 1
+    assert _marker_offset(clock) == 0 and not clock._caught_up()
+    clock.on_step_marker(2 * STEP)  # answers datagram 2
+    assert _marker_offset(clock) == 0 and clock._caught_up()
+    for n in range(3, 8):
+        clock.on_send()
+        assert not clock._caught_up(), n  # the previous datagram's marker is not this one's
+        clock.on_step_marker(n * STEP)
+        assert clock._caught_up(), n
+    clock.on_send()
+    clock.on_step_marker(6 * STEP)  # a late duplicate of an earlier step moves nothing
+    assert _marker_offset(clock) == 0 and not clock._caught_up()
+    clock.on_step_marker(10 * STEP)  # someone else's datagrams stepped the simulator: re-anchored
+    assert _marker_offset(clock) == 10 - 8 and clock._caught_up()
+    clock.on_send()
+    assert not clock._caught_up()
+
+
+def test_lockstep_clock_waits_for_the_first_marker_behind_the_first_telemetry():
+    """The first reply's telemetry alone does not end the first wait while the simulator sends
+    step markers: the marker that follows it anchors on the datagram it answers. Without markers
+    the clock waits once, then goes by the telemetry stamps alone."""
+
+    async def first_tick(send_marker):
+        clock = LockstepClock(STEP)
+        clock.MARKER_TIMEOUT_S = 30.0 if send_marker else 0.01  # the marker comes by loop turns, not time
+        clock.on_send()
+        loop = asyncio.get_running_loop()
+        loop.call_soon(clock.observe, 0.0)  # the reply's telemetry, stamped in step 0
+
+        def later(turns):  # its marker 20 loop turns behind it
+            loop.call_soon(later, turns - 1) if turns else clock.on_step_marker(STEP)
+
+        if send_marker:
+            loop.call_soon(later, 20)
+        await clock.wait_until(STEP)
+        return clock, clock._marker_anchor  # as the first tick finds it
+
+    with_markers, anchor = asyncio.run(first_tick(True))
+    assert anchor == (STEP, 1) and not with_markers._markers_absent
+    without, anchor = asyncio.run(first_tick(False))
+    assert anchor is None and without._markers_absent
+    without.on_send()
+    without.observe(STEP)  # step 1's stamp: the stamps' rule, no further marker wait
+    assert without._caught_up()
+
+
 # ---------------------------------------------------------------------------- shared pieces
 
 HOVER = {
@@ -574,7 +636,12 @@ def test_a_flood_of_bad_datagrams_into_the_service_changes_nothing_in_flight(tmp
     calm_rx, calm_rejected = calm.summary_data["rx"], calm.summary_data["telemetry_rejected"]
     for kind in ("garbage", "bad_crc", "truncated", "unknown_id"):
         assert rx[kind] - calm_rx[kind] == want[kind], kind
-    assert rejected["foreign"] - calm_rejected["foreign"] == want["foreign"]
+    # other systems' frames: dropped by the kernel's socket filter once the flight controller is
+    # pinned (link kernel_drops; nothing else overflows here), by the receive path's header
+    # pre-filter (rx "foreign") or the decoder before that
+    link, calm_link = flooded.summary_data["link"], calm.summary_data["link"]
+    foreign = rejected["foreign"] + rx["foreign"] + link["kernel_drops"]
+    assert foreign - calm_rejected["foreign"] - calm_rx["foreign"] - calm_link["kernel_drops"] == want["foreign"]
     assert rejected["nonfinite"] - calm_rejected["nonfinite"] == want["nonfinite"]
     assert rx["handler_errors"] == rx["parser_errors"] == 0
     # the stranger's datagrams never reached the service (its UDP socket is connected to the FC's address)

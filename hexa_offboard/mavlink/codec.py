@@ -22,7 +22,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from hexa_offboard.config import DEFAULTS, TELEMETRY_SOURCES
-from hexa_offboard.se3 import quat_to_rot
+from hexa_offboard.mavlink.fastpath import FramePacker
 
 QUAT_NORM_TOL = 1e-2  # |‖q‖ - 1| above this is rejected; below it q is normalised
 REBOOT_BACKSTEP_S = 1.0  # a timestamp this far back may be a reboot, less is out of order
@@ -62,16 +62,47 @@ REJECT_REASONS = (
 )
 
 
-@dataclass(frozen=True, eq=False)
 class VehicleState:
-    R: np.ndarray  # body FRD -> world NED
-    p: np.ndarray  # m, world NED
-    omega: np.ndarray  # rad/s, body
-    v: np.ndarray  # m/s, body (R^T of the NED velocity)
-    fc_time: float  # s, the flight controller's clock (time since its boot)
-    rx_time: float  # s, local monotonic receive time of the oldest part of this state
-    reset_counter: int = 0
-    q: tuple = ()  # the wire quaternion (w, x, y, z), normalised, for logging
+    """The state the controller gets; `flat` is its one canonical form, R (row-major 9), p,
+    omega, v as Python floats: what the controller's flat fast path takes, with no numpy per
+    sample. The numpy views R, p, omega, v are made on first use (logging, tools, tests).
+
+    R: body FRD -> world NED; p: m, world NED; omega: rad/s, body; v: m/s, body (R^T of the NED
+    velocity); fc_time: s, the flight controller's clock (time since its boot); rx_time: s, local
+    monotonic receive time of the oldest part of this state; q: the wire quaternion (w, x, y, z),
+    normalised, for logging.
+    """
+
+    __slots__ = ("flat", "fc_time", "rx_time", "reset_counter", "q", "_arrays")
+
+    def __init__(self, R, p, omega, v, fc_time: float, rx_time: float, reset_counter: int = 0, q: tuple = ()):
+        arrays = tuple(np.array(a, dtype=float) for a in (R, p, omega, v))
+        self._init(tuple(np.concatenate([a.ravel() for a in arrays]).tolist()), fc_time, rx_time, reset_counter, q)
+        self._arrays = arrays
+
+    def _init(self, flat, fc_time, rx_time, reset_counter, q) -> None:
+        self.flat, self.fc_time, self.rx_time, self.reset_counter, self.q = flat, fc_time, rx_time, reset_counter, q
+        self._arrays = None
+
+    @classmethod
+    def from_flat(cls, flat: tuple, fc_time: float, rx_time: float, reset_counter: int = 0, q: tuple = ()) -> "VehicleState":
+        s = cls.__new__(cls)
+        s._init(flat, fc_time, rx_time, reset_counter, q)
+        return s
+
+    def _views(self) -> tuple:
+        if self._arrays is None:
+            x = np.array(self.flat)
+            self._arrays = (x[:9].reshape(3, 3), x[9:12], x[12:15], x[15:18])
+        return self._arrays
+
+    R = property(lambda self: self._views()[0])
+    p = property(lambda self: self._views()[1])
+    omega = property(lambda self: self._views()[2])
+    v = property(lambda self: self._views()[3])
+
+    def __repr__(self) -> str:
+        return f"VehicleState(flat={self.flat!r}, fc_time={self.fc_time!r}, rx_time={self.rx_time!r}, reset_counter={self.reset_counter!r}, q={self.q!r})"
 
     def age(self, now: float) -> float:
         return now - self.rx_time
@@ -140,13 +171,14 @@ class Event:
     data: object = None
 
 
-@dataclass
 class _Sample:
-    t: float
-    rx: float
-    a: np.ndarray  # attitude: R; position: p
-    b: np.ndarray  # attitude: omega; position: NED velocity
-    q: tuple = ()  # attitude: the unit quaternion
+    __slots__ = ("t", "rx", "a", "b", "q")
+
+    def __init__(self, t: float, rx: float, a: tuple, b: tuple, q: tuple = ()):
+        self.t, self.rx = t, rx
+        self.a = a  # attitude: R row-major (9 floats); position: p
+        self.b = b  # attitude: omega; position: NED velocity
+        self.q = q  # attitude: the unit quaternion
 
 
 class TelemetryDecoder:
@@ -167,6 +199,7 @@ class TelemetryDecoder:
         self.fc_known = fc_system_id is not None
         self.rejected = dict.fromkeys(REJECT_REASONS, 0)
         self.accepted = 0
+        self.heartbeats = 0  # the flight controller's, handed on
         self.reboots = 0
         self.estimator_resets = 0
         self.latest: VehicleState | None = None
@@ -246,6 +279,7 @@ class TelemetryDecoder:
     def _heartbeat(self, m, rx_time):
         hb = Heartbeat(rx_time, m.autopilot, m.type, m.base_mode, m.custom_mode, m.system_status)
         self.heartbeat = hb
+        self.heartbeats += 1
         return Event("heartbeat", hb)
 
     def _attitude(self, m, rx_time):
@@ -260,7 +294,8 @@ class TelemetryDecoder:
         verdict = self._check_time("attitude", t)
         if verdict not in (None, "reboot"):
             return self._reject(verdict)
-        self._att = _Sample(t, rx_time, quat_to_rot(q), np.array(w, dtype=float), _unit(q))
+        R, qu = _rotation(q)
+        self._att = _Sample(t, rx_time, R, w, qu)
         return self._combine(verdict)
 
     def _position(self, m, rx_time):
@@ -275,7 +310,7 @@ class TelemetryDecoder:
         verdict = self._check_time("position", t)
         if verdict not in (None, "reboot"):
             return self._reject(verdict)
-        self._pos = _Sample(t, rx_time, np.array(p, dtype=float), np.array(v, dtype=float))
+        self._pos = _Sample(t, rx_time, p, v)
         return self._combine(verdict)
 
     def _combine(self, verdict):
@@ -287,8 +322,9 @@ class TelemetryDecoder:
         R = att.a
         dt = att.t - pos.t
         # Bring the position to the attitude's time when it is the older part (at most max_skew).
-        p = pos.a + pos.b * dt if dt > 0.0 else pos.a
-        state = VehicleState(R, p, att.b, R.T @ pos.b, max(att.t, pos.t), min(att.rx, pos.rx), 0, att.q)
+        (x, y, z), (vx, vy, vz) = pos.a, pos.b
+        p = (x + vx * dt, y + vy * dt, z + vz * dt) if dt > 0.0 else pos.a
+        state = VehicleState.from_flat((*R, *p, *att.b, *_rotate_back(R, pos.b)), max(att.t, pos.t), min(att.rx, pos.rx), 0, att.q)
         return self._accept(state)
 
     def _odometry(self, m, rx_time):
@@ -314,11 +350,9 @@ class TelemetryDecoder:
         verdict = self._check_time("odometry", m.time_usec * 1e-6)
         if verdict not in (None, "reboot"):
             return self._reject(verdict)
-        R = quat_to_rot(q)
-        v = np.array(vel, dtype=float)
-        state = VehicleState(
-            R, np.array(p, dtype=float), np.array(w, dtype=float), v if body_velocity else R.T @ v, m.time_usec * 1e-6, rx_time, m.reset_counter, _unit(q)
-        )
+        R, qu = _rotation(q)
+        v = vel if body_velocity else _rotate_back(R, vel)
+        state = VehicleState.from_flat((*R, *p, *w, *v), m.time_usec * 1e-6, rx_time, m.reset_counter, qu)
         reset = self._reset_counter is not None and m.reset_counter != self._reset_counter
         self._reset_counter = m.reset_counter
         event = self._accept(state)
@@ -383,9 +417,24 @@ def sanitize_text(raw, limit: int = 200) -> str:
     return "".join(out)
 
 
-def _unit(q) -> tuple:
-    n = math.sqrt(sum(x * x for x in q))
-    return tuple(float(x) / n for x in q)
+def _rotation(q) -> tuple[tuple, tuple]:
+    """(R row-major as 9 floats, the unit quaternion) for a quaternion (w, x, y, z) that passed
+    _check_quat_rates: se3.quat_to_rot's formulas in Python floats (tests compare the two)."""
+    w, x, y, z = (float(c) for c in q)
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    w, x, y, z = w / n, x / n, y / n, z / n
+    R = (
+        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+    )  # fmt: skip
+    return R, (w, x, y, z)
+
+
+def _rotate_back(R, u) -> tuple:
+    """R^T u for R row-major (9 floats): a world (NED) vector in body coordinates."""
+    a, b, c = u
+    return (R[0] * a + R[3] * b + R[6] * c, R[1] * a + R[4] * b + R[7] * c, R[2] * a + R[5] * b + R[8] * c)
 
 
 def _finite(values) -> bool:
@@ -445,15 +494,21 @@ SACT_CHANNELS = 8  # SET_ACTUATOR_CONTROL_TARGET.controls
 
 
 class Encoder:
-    """Packs the service's outgoing messages. Message objects are reused (packing is the cost
-    that matters at 500 Hz); each pack advances the sequence number."""
+    """Packs the service's outgoing messages; each pack advances the sequence number. The two
+    per-tick setpoints go through FramePackers (reused buffers, no message objects: packing is
+    the cost that matters at 1 kHz); the rest through reused pymavlink message objects. The
+    targets are read at every pack (the service learns target_system from the first heartbeat)."""
 
     def __init__(self, mav, target_system: int, target_component: int, group: int = 0):
         self.mav = mav
         self.target_system = target_system
         self.target_component = target_component
-        self._sact = mavlink2.MAVLink_set_actuator_control_target_message(0, group, target_system, target_component, [0.0] * 8)
-        self._att = mavlink2.MAVLink_set_attitude_target_message(0, target_system, target_component, 0, [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, 0.0)
+        self.group = group
+        sact = mavlink2.MAVLink_set_actuator_control_target_message
+        self._sact = FramePacker(sact.id, sact.crc_extra, sact.unpacker.format)
+        att = mavlink2.MAVLink_set_attitude_target_message
+        self._att = FramePacker(att.id, att.crc_extra, _ATTITUDE_TARGET.format)
+        self._zeros = (0.0,) * SACT_CHANNELS
         self._hb = mavlink2.MAVLink_heartbeat_message(
             mavlink2.MAV_TYPE_ONBOARD_CONTROLLER, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, mavlink2.MAV_STATE_ACTIVE, 3
         )
@@ -469,24 +524,21 @@ class Encoder:
         n = len(commands)
         if n > SACT_CHANNELS:
             raise ValueError(f"SET_ACTUATOR_CONTROL_TARGET carries at most {SACT_CHANNELS} motors, got {n}")
-        m = self._sact
-        m.time_usec = int(time_usec)
-        m.controls = [float(c) for c in commands] + [0.0] * (SACT_CHANNELS - n)
-        return self._pack(m)
+        buf = self._sact.pack(self.mav, int(time_usec), *commands, *self._zeros[n:], self.group, self.target_system, self.target_component)
+        self.mav.seq = (self.mav.seq + 1) % 256
+        return buf
 
     def attitude_target(self, time_boot_ms: int, q, thrust_body) -> bytes:
         """SET_ATTITUDE_TARGET with an attitude quaternion (w, x, y, z; FRD -> NED) and the 3-D
         normalised thrust_body (FRD, each in [-1, 1]); body rates ignored. pymavlink's bundled
         common.xml lacks the thrust_body extension, so the 51-byte payload is packed here."""
-        tb = [float(c) for c in thrust_body]
-        payload = _ATTITUDE_TARGET.pack(
-            int(time_boot_ms) & 0xFFFFFFFF, *(float(c) for c in q), 0.0, 0.0, 0.0,
+        buf = self._att.pack(
+            self.mav, int(time_boot_ms) & 0xFFFFFFFF, *q, 0.0, 0.0, 0.0,
             # thrust (the scalar) is ignored with THRUST_BODY_SET; send the body z thrust's size
             # so that a receiver without the extension still sees a sane collective.
-            min(1.0, abs(tb[2])),
-            self.target_system, self.target_component, ATTITUDE_TARGET_TYPE_MASK, *tb,
+            min(1.0, abs(thrust_body[2])),
+            self.target_system, self.target_component, ATTITUDE_TARGET_TYPE_MASK, *thrust_body,
         )  # fmt: skip
-        buf = self._att._pack(self.mav, mavlink2.MAVLink_set_attitude_target_message.crc_extra, payload)
         self.mav.seq = (self.mav.seq + 1) % 256
         return buf
 
