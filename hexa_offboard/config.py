@@ -30,6 +30,7 @@ from hexa_offboard.errors import AirframeError, ConfigError
 from hexa_offboard.mavlink.endpoint import Endpoint, is_loopback, listens_on_every_interface, parse_connection, resolved_host
 from hexa_offboard.outputs import OUTPUTS
 from hexa_offboard.schema import DocTable, Group, Key, Same
+from hexa_offboard.setpoints import SETPOINTS, SetpointsConfig
 from hexa_offboard.signing import SIGNING_KEYS, signing_from_section
 from hexa_offboard.yamlcheck import Section, load_yaml_file
 
@@ -258,7 +259,7 @@ LOGGING = Group("LoggingConfig", "logging", (
 DEPLOYMENT = Group("Deployment", "", (
     Key.custom("airframe", _read_airframe, shown_type="path or mapping", doc="path (relative to the YAML's folder) or inline airframe; must be fully actuated (rank 6)"),
     Key.ignored("simulator", "the simulator's (docs/simulator.md); `check` validates it with the simulator's reader"),
-    LINK, TELEMETRY, CONTROL, HANDSHAKE, MISSION, FAILSAFE, VERDICT, LOGGING,
+    LINK, TELEMETRY, CONTROL, HANDSHAKE, MISSION, SETPOINTS, FAILSAFE, VERDICT, LOGGING,
 ), extra=(("source", str, dataclasses.MISSING),))
 
 DEFAULTS = DEPLOYMENT.defaults()  # dotted key -> default, for the modules that need one
@@ -322,6 +323,10 @@ def link_warnings(dep) -> list[str]:
     out = []
     if (dep.handshake.auto_offboard or dep.handshake.auto_arm) and not is_loopback(ep):
         out.append("handshake.auto_offboard/auto_arm are on for a link that is not loopback: on a real vehicle keep them off and let the pilot switch")
+    if dep.setpoints.enabled:
+        host = dep.setpoints.listen.rsplit(":", 1)[0].strip("[]")
+        if host not in ("127.0.0.1", "::1", "localhost"):
+            out.append(f"setpoints.listen {dep.setpoints.listen} is not loopback: any host that reaches it can steer the vehicle")
     if listens_on_every_interface(ep):
         out.append(
             f"link {ep.text} listens on every interface (it resolves to {resolved_host(ep)}): anyone on any network "

@@ -96,10 +96,11 @@ def mode_legend() -> str:
 
 
 # the mission phase of a tick (mission.Mission.phase), 0 before the mission starts
-PHASES = ("none", "takeoff", "hover", "trajectory", "waypoint", "hold", "stopping", "leveling", "descending", "on_ground")
+# new phases go at the end: the codes of the old ones are in logs already written
+PHASES = ("none", "takeoff", "hover", "trajectory", "waypoint", "hold", "stopping", "leveling", "descending", "on_ground", "ground", "live")
 PHASE_CODES = {name: i for i, name in enumerate(PHASES)}
 # from the end of the take-off to the start of the descent (which ends in ground contact)
-TRACKING_PHASES = tuple(PHASE_CODES[p] for p in ("hover", "trajectory", "waypoint", "hold", "stopping", "leveling"))
+TRACKING_PHASES = tuple(PHASE_CODES[p] for p in ("hover", "trajectory", "waypoint", "hold", "stopping", "leveling", "live"))
 
 
 def phase_code(name: str) -> int:

@@ -25,6 +25,8 @@ T(t) = tau' T(tau), dT(t) = tau'' T(tau) + tau'^2 dT(tau).
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
+from typing import Callable
 
 import numpy as np
 
@@ -132,10 +134,72 @@ def _pose_of(flat) -> np.ndarray:
     return H
 
 
-class Mission:
-    """Built from a MissionConfig; `start(now, H_measured)` plans it from where the vehicle is."""
+@dataclass(frozen=True)
+class Takeoff:
+    """Climb to height_m above the take-off point, level, heading kept, in duration_s (min jerk)."""
 
-    def __init__(self, cfg):
+    height_m: float
+    duration_s: float
+
+
+@dataclass(frozen=True)
+class GoTo:
+    """A pose transition (minimum jerk, transit_s) to position_m (NED offset from the take-off
+    point) with `attitude` (3x3 rotation, absolute NED/FRD; None: level with the take-off
+    heading), then held for hold_s."""
+
+    position_m: tuple
+    attitude: np.ndarray | None
+    transit_s: float
+    hold_s: float = 0.0
+    name: str = "goto"
+
+
+@dataclass(frozen=True)
+class Follow:
+    """A trajectory built when planned: build(mission, start_pose) -> Trajectory, flown from its
+    own t = 0 for duration_s and entered and left at rest through speed ramps of ramp_s."""
+
+    build: Callable
+    duration_s: float
+    ramp_s: float
+    name: str = "trajectory"
+
+
+@dataclass(frozen=True)
+class Hold:
+    """Hold the pose the plan ends at for duration_s."""
+
+    duration_s: float
+    name: str = "hover"
+
+
+@dataclass(frozen=True)
+class Land:
+    """Land once the plan before it is flown (the machine's LANDING: stop, level, descend)."""
+
+
+def commands_from_config(cfg) -> list:
+    """The YAML mission as the command queue the API would send: take-off, the trajectory, land."""
+    out = [Takeoff(cfg.takeoff_height_m, cfg.takeoff_duration_s)]
+    tr = cfg.trajectory
+    if tr.type == "hover":
+        out.append(Hold(tr.duration_s))
+    elif tr.type == "paper":
+        out.append(Follow(lambda mission, start: mission.paper_in_ned(mission._frame, start, tr), tr.duration_s, tr.ramp_s))
+    else:
+        for k, wp in enumerate(tr.waypoints):
+            out.append(GoTo(tuple(wp.position), attitude_from_rpy(*wp.attitude), wp.transit_s, wp.hold_s, f"waypoint {k + 1}"))
+    out.append(Land())
+    return out
+
+
+class Mission:
+    """Built from a MissionConfig (its landing keys, and its flight unless `plan` is given: a list
+    of commands, [] for a flight the API commands); `start(now, H_measured)` plans the queued
+    commands from where the vehicle is, `queue(cmd, now)` adds more while flying."""
+
+    def __init__(self, cfg, plan=None):
         self.cfg = cfg
         self.home = None
         self.flight: Timeline | None = None
@@ -147,49 +211,87 @@ class Mission:
         self.land_start = math.inf
         self.descent_end = math.inf
         self._settled_since = None
+        self._pending = list(commands_from_config(cfg)) if plan is None else list(plan)
+        self._plan_end, self._end_pose, self._frame = 0.0, None, None
+        self.live = None  # the live setpoints' Smoother, once they took over
+        self.planned = {}  # id(command) -> (command, end in mission time, end pose)
+        self._live_landing = False
 
     # -- planning -------------------------------------------------------------------------
+    # The flight is a queue of commands (Takeoff, GoTo, Follow, Hover, Land: the records below).
+    # The YAML mission is one such queue (`commands_from_config`), queued before take-off; the
+    # Python API (hexa_offboard/api.py) queues the same records while flying. Each command is
+    # planned to start where the plan before it ends (or now, if the vehicle is already holding
+    # at the end of the plan), from the pose the plan ends at, so the reference stays C2.
     def start(self, now: float, H_measured) -> None:
-        cfg = self.cfg
         H0 = np.array(H_measured, dtype=float)
         self.home = H0
         self.t_start = now
-        level = level_pose_like(H0)
-        frame = level.copy()  # the mission frame: take-off point, heading kept, NED axes
-        up = np.array([0.0, 0.0, -cfg.takeoff_height_m])
-        start = make_pose(level[:3, :3], H0[:3, 3] + up)
-        tl = Timeline([])
-        T_to = cfg.takeoff_duration_s
-        tl.add(0.0, PoseTransition(H0, start, 0.0, T_to), "takeoff")
-        tr = cfg.trajectory
-        t = T_to
-        if tr.type == "hover":
-            tl.add(t, Hover(start), "hover")
-            t += tr.duration_s
-            end_pose = start
-        elif tr.type == "paper":
-            paper = self.paper_in_ned(frame, start)
-            warped = Warped(paper, t, tr.duration_s, tr.ramp_s)
-            tl.add(t, warped, "trajectory")
-            t = warped.end
-            end_pose = _pose_of(warped.sample_flat(t))
-        else:
-            prev = start
-            for k, wp in enumerate(tr.waypoints):
-                R = attitude_from_rpy(*wp.attitude)
-                target = make_pose(R, H0[:3, 3] + np.array(wp.position))
-                tl.add(t, PoseTransition(prev, target, t, wp.transit_s), f"waypoint {k + 1}")
-                t += wp.transit_s + wp.hold_s
-                prev = target
-            end_pose = prev
-        tl.add(t, Hover(end_pose), "hold")
-        self.flight = tl
-        self.flight_end = t
+        self._frame = level_pose_like(H0)  # the mission frame: take-off point, heading kept, NED axes
+        self.flight = Timeline([])
+        self.flight.add(0.0, Hover(H0), "ground")  # until a command comes (the API may send none yet)
+        self._plan_end, self._end_pose = 0.0, H0
+        pending, self._pending = self._pending, []
+        for cmd in pending:
+            self._plan(cmd, 0.0)
 
-    def paper_in_ned(self, frame, start) -> Trajectory:
-        """The paper's reference, z-up converted to NED, its start pose at `start`, level and with
-        the mission frame's heading."""
-        tr = self.cfg.trajectory
+    def queue(self, cmd, now: float | None = None) -> tuple[float, np.ndarray | None]:
+        """Add a command; before start() it waits and is planned from the measured pose. Returns
+        (its end in mission time, its end pose) once planned, (inf, None) while waiting."""
+        if self.landing is not None or self.flight_end < math.inf or self._live_landing or any(isinstance(c, Land) for c in self._pending):
+            raise ValueError("the vehicle is landing (or a landing is planned): no more commands")
+        if self.live is not None:
+            raise ValueError("live setpoints have taken over: they keep control for the rest of the flight")
+        if self.flight is None:
+            self._pending.append(cmd)
+            return math.inf, None
+        return self._plan(cmd, max(0.0, (now if now is not None else self.t_start) - self.t_start))
+
+    @property
+    def plan_end(self) -> float:
+        """Mission time at which the planned motion is over (then the last pose is held)."""
+        return self._plan_end
+
+    def _plan(self, cmd, t_now: float) -> tuple[float, np.ndarray]:
+        tl, H0, prev = self.flight, self.home, self._end_pose
+        t = max(self._plan_end, t_now)
+        if isinstance(cmd, Land):
+            self.flight_end = t
+            self.planned[id(cmd)] = (cmd, t, prev)
+            return t, prev
+        if isinstance(cmd, Takeoff):
+            level = level_pose_like(prev)
+            up = np.array([0.0, 0.0, -cmd.height_m])
+            target = make_pose(level[:3, :3], np.array([prev[0, 3], prev[1, 3], H0[2, 3]]) + up)
+            tl.add(t, PoseTransition(prev, target, t, cmd.duration_s), "takeoff")
+            t += cmd.duration_s
+            end = target
+        elif isinstance(cmd, Hold):
+            tl.add(t, Hover(prev), cmd.name)
+            t += cmd.duration_s
+            end = prev
+        elif isinstance(cmd, GoTo):
+            R = self._frame[:3, :3] if cmd.attitude is None else cmd.attitude  # None: level, take-off heading
+            target = make_pose(R, H0[:3, 3] + np.asarray(cmd.position_m, dtype=float))
+            tl.add(t, PoseTransition(prev, target, t, cmd.transit_s), cmd.name)
+            t += cmd.transit_s + cmd.hold_s
+            end = target
+        elif isinstance(cmd, Follow):
+            warped = Warped(cmd.build(self, prev), t, cmd.duration_s, cmd.ramp_s)
+            tl.add(t, warped, cmd.name)
+            t = warped.end
+            end = _pose_of(warped.sample_flat(t))
+        else:
+            raise TypeError(f"not a mission command: {cmd!r}")
+        tl.add(t, Hover(end), "hold")
+        self._plan_end, self._end_pose = t, end
+        self.planned[id(cmd)] = (cmd, t, end)  # the API asks when its command is over, and where
+        return t, end
+
+    def paper_in_ned(self, frame, start, tr=None) -> Trajectory:
+        """The paper's reference (`tr`, a TrajectoryConfig: the mission's by default), z-up
+        converted to NED, its start pose at `start`, level and with the mission frame's heading."""
+        tr = tr or self.cfg.trajectory
         F = F_ZUP_TO_NED
         Rf = frame[:3, :3]
         # R_ned = Rf F R_paper F: R0 = F and axis F a inside, Rf F outside (docs in the module).
@@ -213,6 +315,23 @@ class Mission:
         h, dh, _ = min_jerk(u)
         return tau_s + v0 * T * (u - _ramp_integral(u)), v0 * (1.0 - h), -v0 * dh / T
 
+    # -- live setpoints (hexa_offboard/setpoints.py) -----------------------------------------
+    def engage_live(self, now: float, smoother) -> None:
+        """Live setpoints take over: from now the flight reference is the smoother's, for good
+        (it starts from the reference of this tick, so nothing jumps)."""
+        self.flight.add(now - self.t_start, smoother, "live")
+        self.live = smoother
+        self._plan_end = math.inf  # no command is planned after it
+
+    def live_landing_due(self) -> bool:
+        """A landing was asked for while live; it is planned once the smoother is at rest."""
+        return self.live is not None and self._live_landing and self.landing is None
+
+    def land_from_live(self, now: float) -> None:
+        """The smoother came to rest: plan the landing from its pose, now."""
+        t = now - self.t_start
+        self._plan_landing(t, _pose_of(self.live.flat))
+
     def reference_flat(self, now: float) -> tuple:
         if self.landing is not None and now - self.t_start >= self.land_start:
             return self.landing.sample_flat(now - self.t_start)
@@ -228,6 +347,8 @@ class Mission:
 
     def phase(self, now: float) -> str:
         t = now - self.t_start
+        if self._live_landing and self.landing is None:
+            return "stopping"
         if self.landing is not None:
             if t < self.land_start:
                 return "stopping"
@@ -242,14 +363,21 @@ class Mission:
         """Slow the mission to rest (unless it already is), level, descend to the take-off height."""
         if self.landing is not None:
             return
+        if self.live is not None:  # the smoother brakes to rest first (LiveSetpoints.step)
+            self._live_landing = True
+            return
         cfg = self.cfg
         t = now - self.t_start
         tau, speed, _ = self._mission_time(now)
-        at_rest = t >= self.flight_end
+        at_rest = t >= min(self.flight_end, self._plan_end)  # holding at the end of the plan
         T = cfg.stop_s if not at_rest else 1e-9
         self._stop = (t, tau, 0.0 if at_rest else speed, T)
         t_rest = t if at_rest else t + T
         rest = _pose_of(self.flight.sample_flat(self._mission_time(self.t_start + t_rest)[0]))
+        self._plan_landing(t_rest, rest)
+
+    def _plan_landing(self, t_rest: float, rest) -> None:
+        cfg = self.cfg
         level = level_pose_like(rest)
         ground = level.copy()
         ground[2, 3] = self.home[2, 3] + cfg.sink_m

@@ -36,7 +36,7 @@ from hexa_offboard.mission import Mission
 from hexa_offboard.outputs import make_output
 from hexa_offboard.se3 import quat_from_rot_flat
 from hexa_offboard.autopilots import mode_command
-from hexa_offboard.service import CMD_DO_SET_MODE, FLYING, ServiceMachine
+from hexa_offboard.service import CMD_DO_SET_MODE, FLYING, Mode, ServiceMachine
 from hexa_offboard.signing import SigningConfig, apply_signing
 from hexa_offboard.stats import Histogram
 from hexa_offboard.step import ControlStep
@@ -224,7 +224,9 @@ class LockstepClock:
 class OffboardService:
     """`await OffboardService(deployment).run()` -> exit code. `out` receives status lines."""
 
-    def __init__(self, dep: Deployment, log_dir: str | None = None, out=None, clock=None, install_signals: bool = True):
+    def __init__(self, dep: Deployment, log_dir: str | None = None, out=None, clock=None, install_signals: bool = True, plan=None):
+        """`plan`: the mission's commands (hexa_offboard.mission records); None flies the YAML
+        mission (mission.commands_from_config), [] waits for the API's (hexa_offboard/api.py)."""
         self.dep = dep
         self.out = out if out is not None else (lambda line: print(line, flush=True))
         self.clock = clock or RealClock()
@@ -244,7 +246,20 @@ class OffboardService:
         self.output = make_output(dep.control.output, af, dep.control.attitude_thrust)
         self.step = ControlStep(af, dep.control.gains, self.gravity, self.output)
         self.controller = self.step.controller
-        self.mission = Mission(dep.mission)
+        self.mission = Mission(dep.mission, plan)
+        self.live = None  # live setpoints (hexa_offboard/setpoints.py), if enabled
+        self.setpoint_endpoint = None
+        if dep.setpoints.enabled:
+            from hexa_offboard.errors import ConfigError
+            from hexa_offboard.setpoints import LiveSetpoints, bounds_from_airframe
+
+            sp = dep.setpoints
+            try:
+                bounds = bounds_from_airframe(af, float(self.gravity[2]), sp.max_speed_m_s, math.radians(sp.max_rate_deg_s), sp.reference_share, sp.torque_share)
+            except ValueError as exc:
+                raise ConfigError(str(exc), source=dep.source, key="setpoints") from None
+            self.live = LiveSetpoints(sp, bounds, dep.link.system_id, dep.link.component_id)
+        self.tick_hooks = []  # f(now) after every tick (the API's waiters and telemetry)
         v = dep.verdict
         self.judge = FlightJudge(Limits(v.max_position_error_m, v.max_attitude_error_deg, v.max_saturated_fraction, v.max_touchdown_speed_m_s))
         link = dep.link
@@ -437,6 +452,15 @@ class OffboardService:
         except Exception:
             self._close_logs()
             raise
+        if self.live is not None:
+            from hexa_offboard.setpoints import SetpointEndpoint
+
+            try:
+                self.setpoint_endpoint = await SetpointEndpoint.open(self.dep.setpoints, self.live, self.clock.now, self.dep.link.system_id, self.dep.link.component_id)
+            except Exception:
+                self.link.close()
+                self._close_logs()
+                raise
         if hasattr(clock, "attach"):
             clock.attach(self.link)
         where = ep.describe()
@@ -446,6 +470,9 @@ class OffboardService:
         self._event(self.t0, "info", f"link open: {where}; control at {self.dep.control.rate_hz:g} Hz; logs in {self.run_dir}")
         if self.signing.enabled:
             self._event(self.t0, "info", self.signing.cfg.describe())
+        if self.setpoint_endpoint is not None:
+            host, port = self.setpoint_endpoint.local_address[:2]
+            self._event(self.t0, "info", f"live setpoints on UDP {host}:{port}; reference bounds: {self.live.bounds.how}")
         for warning in link_warnings(self.dep):
             self._event(self.t0, "warning", warning)
         if self.install_signals:
@@ -459,6 +486,8 @@ class OffboardService:
                     loop.remove_signal_handler(sig)
             self._drain_machine_log()
             self.link.close()
+            if self.setpoint_endpoint is not None:
+                self.setpoint_endpoint.close()
             self._finish()
         return self.exit_code()
 
@@ -510,6 +539,8 @@ class OffboardService:
             if now >= next_flush:
                 self._flush()
                 next_flush = now + flush_every
+            for hook in list(self.tick_hooks):
+                hook(now)
             if machine.done:
                 break
             deadline += period
@@ -526,15 +557,21 @@ class OffboardService:
         age = None if state is None else now - state.rx_time
         flight_complete = mission.flight is not None and mission.flight_complete(now)
         landing_complete = mission.landing is not None and state is not None and age <= self.dep.telemetry.max_state_age_s and mission.landing_complete(now, state.p)
-        d = m.tick(now, age, flight_complete, landing_complete)
+        live = self.live
+        land_request = live.land_request(now) if live is not None else None
+        d = m.tick(now, age, flight_complete, landing_complete, land_request)
         for req in d.requests:
             self._request(now, req)
         if d.begin_mission:
             mission.start(now, _pose(state))
             self.judge.start(float(state.p[2]))
             self._event(now, "info", f"mission planned from {np.round(state.p, 3).tolist()} m (NED)")
+            if live is not None:
+                live.start_flight(state.p)
         if d.begin_landing:
             mission.begin_landing(now)
+        if live is not None:
+            self._live_tick(now, state, m.mode)
         row = self.row
         v = row.values
         row.clear()
@@ -568,6 +605,22 @@ class OffboardService:
         v[row.i_sent] = 1.0 if sent else 0.0
         if self.flight_log is not None:
             self.flight_log.write(v)
+
+    def _live_tick(self, now, state, mode) -> None:
+        """Live setpoints: take over, advance the smoothed reference, land from its rest."""
+        live, mission = self.live, self.mission
+        if mode not in FLYING:
+            live.stop_flight()  # setpoints are refused (`not_flying`) unless the service flies
+        elif mode == Mode.ACTIVE and live.wants_control(now):
+            mission.engage_live(now, live.engage(now, mission.reference_flat(now)))
+            self._event(now, "info", "live setpoints took over from the mission (priority: pilot, live setpoints, mission)")
+        if live.smoother is not None and mode in FLYING and mission.landing is None:
+            for level, text in live.step(now, 1.0 / self.dep.control.rate_hz, landing=mission.live_landing_due()):
+                self._event(now, level, text)
+            if mission.live_landing_due() and live.smoother.at_rest:
+                mission.land_from_live(now)
+        if self.setpoint_endpoint is not None and state is not None:
+            self.setpoint_endpoint.send_state(now, state, mission.home if mode in FLYING else None)
 
     def _log_fault_row(self) -> None:
         """The faulting tick's row, as far as the tick got: the flight log still ends at the last
@@ -665,6 +718,7 @@ class OffboardService:
             "statustext_suppressed": self.statustext_suppressed,
             "output": self.output.name,
             "output_nonfinite": self.output.nonfinite_count,
+            "setpoints": self.live.summary() if self.live is not None else None,
             "run_dir": self.run_dir,
         }
 

@@ -258,9 +258,10 @@ class ServiceMachine:
         self._go(now, Mode.FAULT, reason)
 
     # -- the tick -------------------------------------------------------------------------
-    def tick(self, now: float, state_age: float | None, flight_complete: bool = False, landing_complete: bool = False) -> Decision:
+    def tick(self, now: float, state_age: float | None, flight_complete: bool = False, landing_complete: bool = False, land_request: str | None = None) -> Decision:
         """`state_age`: age of the latest usable state (None: none yet). `flight_complete`: the
-        mission's flight part is over; `landing_complete`: on the ground after a landing."""
+        mission's flight part is over; `landing_complete`: on the ground after a landing;
+        `land_request`: land for this reason (the live setpoints' stream timed out)."""
         cfg = self.cfg
         d = Decision()
         fresh = state_age is not None and state_age <= cfg.max_state_age_s
@@ -295,6 +296,8 @@ class ServiceMachine:
                 self._lost_telemetry(now, stale_for)
             elif flight_complete:
                 self._go(now, Mode.LANDING, "mission flown; landing")
+            elif land_request:
+                self._go(now, Mode.LANDING, land_request)
         elif mode in (Mode.LANDING, Mode.FAILSAFE):
             limit = cfg.telemetry_lost_s if cfg.on_telemetry_loss == "descend" else cfg.telemetry_timeout_s
             if stale_for > limit:
