@@ -387,6 +387,8 @@ class SetpointEndpoint:
         self.mav = new_mavlink(system_id, component_id)
         self.receiver = Receiver(new_mavlink(system_id, component_id), self._on_message)
         self.other = 0
+        self.datagrams = 0  # received, any content
+        self.states_sent = 0  # state bursts sent (to all clients)
         self.clients: dict = {}  # address -> last heard (service clock)
         self.transport = None
         self._next_state = -math.inf
@@ -407,6 +409,7 @@ class SetpointEndpoint:
 
         class Proto(asyncio.DatagramProtocol):
             def datagram_received(self, data, addr):
+                outer.datagrams += 1
                 outer.receiver.feed(data, addr, outer.now())
 
             def error_received(self, exc):  # a client gone (ICMP port unreachable): forget nothing, send on
@@ -460,6 +463,7 @@ class SetpointEndpoint:
         data = b"".join(bufs)
         for addr in self.clients:
             self.transport.sendto(data, addr)
+        self.states_sent += 1
 
     def close(self) -> None:
         if self.transport is not None:
