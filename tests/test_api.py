@@ -108,6 +108,14 @@ def test_the_bounds_keep_the_reference_wrench_inside_what_the_rotors_give():
     assert worst > af.mass * 9.81  # the samples did push the force beyond the weight
 
 
+def test_docs_api_reference_is_the_generated_one():
+    from hexa_offboard.api import DOC_BEGIN, DOC_END, DOC_PATH, api_reference
+
+    text = open(DOC_PATH).read()
+    committed = text.split(DOC_BEGIN, 1)[1].split(DOC_END, 1)[0]
+    assert committed == "\n" + api_reference(), "docs/api.md is out of date: python -m hexa_offboard.api --write"
+
+
 def test_the_smoother_stays_within_its_bounds_and_reaches_the_target():
     b = Bounds(1.0, 1.2, math.radians(60), 10.0, "")
     r0 = (*np.eye(3).ravel(), 0.0, 0.0, -1.0, *([0.0] * 12))
