@@ -39,6 +39,7 @@ def main() -> int:
     host, _, port = args.endpoint.rpartition(":")
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.connect((host, int(port)))
+    sock.settimeout(10.0)  # the service answers at telemetry_hz: silence this long means it is gone
     mav = mavlink2.MAVLink(None, srcSystem=args.system_id, srcComponent=200)
     mav.robust_parsing = True
     sock.send(mav.heartbeat_encode(mavlink2.MAV_TYPE_ONBOARD_CONTROLLER, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0).pack(mav))
@@ -46,7 +47,11 @@ def main() -> int:
     sent = k = 0
     t_start = None
     while sent < args.count:
-        data = sock.recv(4096)
+        try:
+            data = sock.recv(4096)
+        except (socket.timeout, ConnectionRefusedError) as exc:
+            print(f"stream_setpoints: the service at {args.endpoint} does not answer ({exc or 'timeout'}); sent {sent} setpoints", file=sys.stderr)
+            return 1
         msgs = mav.parse_buffer(data) or []
         for m in msgs:
             if m.get_type() == "HOME_POSITION":

@@ -37,7 +37,7 @@ import numpy as np
 from hexa_offboard.errors import HexaError
 from hexa_offboard.mission import Follow, GoTo, Hold, Land, Takeoff, attitude_from_rpy
 from hexa_offboard.se3 import exp_so3, log_so3, rot_to_quat
-from hexa_offboard.service import FLYING, Mode
+from hexa_offboard.service import FLYING, TERMINAL, Mode
 from hexa_offboard.trajectory import Trajectory
 
 MIN_TRANSIT_S = 1.0  # a goto never takes less (a small step would otherwise be a jerk)
@@ -159,21 +159,13 @@ class _PoseFunction(Trajectory):
         R = att.matrix() if isinstance(att, Attitude) else np.asarray(att, dtype=float)
         return p, R
 
-    def _omega(self, t):
-        h = self.H
-        _, Ra = self._pose(t - h)
-        _, Rb = self._pose(t + h)
-        return log_so3(Ra.T @ Rb) / (2.0 * h)  # body rate at t, to O(h^2)
-
     def sample_flat(self, t: float) -> tuple:
         h = self.H
-        p, R = self._pose(t)
-        pa, _ = self._pose(t - h)
-        pb, _ = self._pose(t + h)
-        dp = (pb - pa) / (2.0 * h)
-        ddp = (pb - 2.0 * p + pa) / (h * h)
-        w = self._omega(t)
-        dw = (self._omega(t + h) - self._omega(t - h)) / (2.0 * h)
+        (pm2, Rm2), (pm1, Rm1), (p, R), (pp1, Rp1), (pp2, Rp2) = (self._pose(t + k * h) for k in (-2, -1, 0, 1, 2))
+        dp = (pp1 - pm1) / (2.0 * h)
+        ddp = (pp1 - 2.0 * p + pm1) / (h * h)
+        w = log_so3(Rm1.T @ Rp1) / (2.0 * h)  # body rate at t, to O(h^2)
+        dw = (log_so3(R.T @ Rp2) - log_so3(Rm2.T @ R)) / (4.0 * h * h)  # (w(t + h) - w(t - h)) / 2h
         v = R.T @ dp
         dv = R.T @ ddp - np.cross(w, v)
         vals = (*R.ravel().tolist(), *p.tolist(), *w.tolist(), *v.tolist(), *dw.tolist(), *dv.tolist())
@@ -334,7 +326,7 @@ class Vehicle:
     # -- commands ------------------------------------------------------------------------
     def _queue(self, cmd, kind, **kw) -> Motion:
         s = self.service
-        if s.machine is not None and s.machine.mode in (set(Mode) - FLYING - {Mode.WAIT_FC, Mode.READY, Mode.OFFBOARD, Mode.ARMING}):
+        if s.machine is not None and s.machine.mode in TERMINAL:
             raise FlightEnded(s.machine.mode.name, s.machine.reason)
         try:
             s.mission.queue(cmd, s.clock.now())
@@ -393,13 +385,15 @@ class Vehicle:
         fn = samples_function(trajectory) if isinstance(trajectory, (list, tuple)) else trajectory
         if not callable(fn):
             raise VehicleError("follow: expected a callable of t or a list of PoseSample")
+        if not 0.0 < 2.0 * ramp_s <= duration_s:
+            raise VehicleError(f"follow: two ramps of {ramp_s:g} s do not fit in {duration_s:g} s")
         p0, a0 = fn(0.0)
         p0 = p0.as_tuple() if isinstance(p0, PositionNed) else tuple(float(x) for x in p0)
         R0 = a0.matrix() if isinstance(a0, Attitude) else np.asarray(a0, dtype=float)
+        if not all(math.isfinite(x) for x in p0) or not np.all(np.isfinite(R0)) or -p0[2] < 0.3:
+            raise VehicleError(f"follow: its start {p0} is not a finite pose at least 0.3 m above the take-off point")
         start = GoTo(p0, R0, self._auto_transit(np.array(p0), R0))
         self._queue(start, "goto", tolerance_m=math.inf, tolerance_deg=math.inf)
-        if not 0.0 < 2.0 * ramp_s <= duration_s:
-            raise VehicleError(f"follow: two ramps of {ramp_s:g} s do not fit in {duration_s:g} s")
         build = lambda mission, start_pose: _PoseFunction(fn, mission.home[:3, 3])  # noqa: E731
         return self._queue(Follow(build, float(duration_s), float(ramp_s)), "follow", tolerance_m=tolerance_m, tolerance_deg=tolerance_deg)
 

@@ -24,6 +24,7 @@ T(t) = tau' T(tau), dT(t) = tau'' T(tau) + tau'^2 dT(tau).
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 from typing import Callable
@@ -95,22 +96,32 @@ class Warped(Trajectory):
 
 
 class Timeline(Trajectory):
-    """Segments (start time, Trajectory); each holds from its start until the next begins."""
+    """Segments (start time, Trajectory); each holds from its start until the next begins.
+    Segments are added in order of their start (a later one with the same start replaces the
+    earlier from then on); the lookup is a bisection, so a long API session (thousands of
+    commands) costs the tick no more than a short mission."""
 
     def __init__(self, segments):
-        self.segments = list(segments)
+        self.segments = []
+        self._starts = []
         self.names = []
+        for t0, traj in segments:
+            self.add(t0, traj, "")
 
     def add(self, t0: float, traj: Trajectory, name: str) -> None:
+        if self._starts and t0 < self._starts[-1]:
+            raise ValueError(f"segment '{name}' starts at {t0:g} s, before the last one ({self._starts[-1]:g} s)")
         self.segments.append((t0, traj))
+        self._starts.append(t0)
         self.names.append(name)
 
     def index(self, t: float) -> int:
-        i = 0
-        for k, (t0, _) in enumerate(self.segments):
-            if t >= t0:
-                i = k
-        return i
+        return max(0, bisect.bisect_right(self._starts, t) - 1)
+
+    def truncate(self, t: float) -> None:
+        """Drop the segments planned to start after t (the plan is abandoned from t on)."""
+        k = bisect.bisect_right(self._starts, t)
+        del self.segments[k:], self._starts[k:], self.names[k:]
 
     def sample_flat(self, t: float) -> tuple:
         return self.segments[self.index(t)][1].sample_flat(t)
@@ -319,9 +330,12 @@ class Mission:
     def engage_live(self, now: float, smoother) -> None:
         """Live setpoints take over: from now the flight reference is the smoother's, for good
         (it starts from the reference of this tick, so nothing jumps)."""
-        self.flight.add(now - self.t_start, smoother, "live")
+        t = now - self.t_start
+        self.flight.truncate(t)  # what the mission had planned after now is abandoned, its landing too
+        self.flight.add(t, smoother, "live")
         self.live = smoother
         self._plan_end = math.inf  # no command is planned after it
+        self.flight_end = math.inf  # the live setpoints' timeout lands (LiveSetpoints.land_request)
 
     def live_landing_due(self) -> bool:
         """A landing was asked for while live; it is planned once the smoother is at rest."""

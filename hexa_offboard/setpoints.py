@@ -44,6 +44,21 @@ QUATERNION_TOLERANCE = 0.01  # |q| within 1 % of 1 is normalised (as the telemet
 SENDER_RESTART_MS = 1000  # a sender's clock going back by more than this is a restart, not a reorder
 REFUSALS = ("not_flying", "not_for_us", "nonfinite", "bad_frame", "unsupported_mask", "outside_geofence", "too_fast", "bad_quaternion", "too_tilted", "out_of_order")
 
+def _check_setpoints(v, where, ctx):
+    host, _, port = v["listen"].rpartition(":")
+    if not host or not port.isdigit() or not 0 < int(port) < 65536:
+        raise where("listen", f"expected HOST:PORT, got {v['listen']!r}")
+    for key in ("geofence.north_m", "geofence.east_m", "geofence.height_m"):
+        lo, hi = v[key]
+        if not lo < hi:
+            raise where(key, f"expected [min, max] with min < max, got [{lo:g}, {hi:g}]")
+    if v["enabled"]:
+        try:
+            bounds_from_airframe(ctx["airframe"], ctx["control"].gravity, v["max_speed_m_s"], math.radians(v["max_rate_deg_s"]), v["reference_share"], v["torque_share"])
+        except ValueError as exc:
+            raise where("torque_share", str(exc)) from None
+
+
 SETPOINTS = Group("SetpointsConfig", "setpoints", (
     Key.boolean("enabled", False, doc="accept live setpoints from other processes (docs/api.md)"),
     Key.string("listen", "127.0.0.1:14590", nonempty=True, doc="HOST:PORT of the UDP endpoint the service owns for them; keep it on loopback (check warns otherwise)"),
@@ -58,7 +73,7 @@ SETPOINTS = Group("SetpointsConfig", "setpoints", (
     Key.number("reference_share", 0.5, gt=0.0, lt=1.0, doc="share of the airframe's wrench set the reference may use; the rest is the feedback's"),
     Key.number("torque_share", 0.2, gt=0.0, lt=1.0, doc="of that, the part for torque (the rest for force): how the bounds are split"),
     Key.number("telemetry_hz", 50.0, gt=0.0, le=250.0, doc="the vehicle's state (LOCAL_POSITION_NED, ATTITUDE_QUATERNION, HOME_POSITION) sent back to each sender"),
-))
+), checks=(_check_setpoints,))
 SetpointsConfig = SETPOINTS.record
 SetpointsConfig.__module__ = __name__
 
@@ -119,6 +134,7 @@ class Target:
     position_ned_m: np.ndarray | None = None  # absolute LOCAL_NED
     yaw_rad: float | None = None  # from the position setpoint, used until an attitude setpoint comes
     attitude: np.ndarray | None = None  # 3x3, body FRD -> NED
+    quaternion: tuple | None = None  # the same, (w, x, y, z)
     last_accepted: float = -math.inf  # service clock
 
 
@@ -196,6 +212,7 @@ class SetpointGate:
             return self._refuse("too_tilted")
         self._last_ms[(sender, "attitude")] = time_boot_ms
         self.target.attitude = R
+        self.target.quaternion = (w, x, y, z)
         self.target.last_accepted = now
         self.accepted += 1
         return None
@@ -204,21 +221,59 @@ class SetpointGate:
 # ------------------------------------------------------------------------------ the reference
 
 
-def _clamp_norm(v: np.ndarray, limit: float) -> np.ndarray:
-    n = float(np.linalg.norm(v))
-    return v if n <= limit else v * (limit / n)
+def _norm(v) -> float:
+    return math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
 
 
-def _exp(w: np.ndarray) -> np.ndarray:
-    from hexa_offboard.se3 import exp_so3
-
-    return exp_so3(w)
+def _scaled(v, k) -> tuple:
+    return (v[0] * k, v[1] * k, v[2] * k)
 
 
-def _log(R: np.ndarray) -> np.ndarray:
-    from hexa_offboard.se3 import log_so3
+def _clamped(v, limit: float) -> tuple:
+    n = _norm(v)
+    return tuple(v) if n <= limit else _scaled(v, limit / n)
 
-    return log_so3(R)
+
+def _qmul(a, b) -> tuple:
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return (aw * bw - ax * bx - ay * by - az * bz, aw * bx + ax * bw + ay * bz - az * by,
+            aw * by - ax * bz + ay * bw + az * bx, aw * bz + ax * by - ay * bx + az * bw)  # fmt: skip
+
+
+def _qrot(q) -> tuple:
+    """Row-major rotation matrix of a unit quaternion (w, x, y, z)."""
+    w, x, y, z = q
+    return (1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+            2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+            2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y))  # fmt: skip
+
+
+def _qlog_err(q, qt) -> tuple:
+    """Rotation vector (body frame of q) from q to qt, the short way (|angle| <= pi)."""
+    w, x, y, z = _qmul((q[0], -q[1], -q[2], -q[3]), qt)
+    if w < 0.0:
+        w, x, y, z = -w, -x, -y, -z
+    sv = math.sqrt(x * x + y * y + z * z)
+    if sv < 1e-12:
+        return (2.0 * x, 2.0 * y, 2.0 * z)
+    k = 2.0 * math.atan2(sv, w) / sv
+    return (k * x, k * y, k * z)
+
+
+def _qexp(v) -> tuple:
+    """Unit quaternion of the rotation vector v."""
+    th = _norm(v)
+    if th < 1e-9:
+        return (1.0, 0.5 * v[0], 0.5 * v[1], 0.5 * v[2])
+    k = math.sin(0.5 * th) / th
+    return (math.cos(0.5 * th), k * v[0], k * v[1], k * v[2])
+
+
+def _quat_of(R) -> tuple:
+    from hexa_offboard.se3 import rot_to_quat
+
+    return tuple(float(x) for x in rot_to_quat(np.asarray(R, dtype=float)))
 
 
 class Smoother:
@@ -230,65 +285,79 @@ class Smoother:
     a = clamp(K (v_wanted - v), a_max), K = 4 k, which makes the settling linear part critically
     damped. So |v| <= v_max, |a| <= a_max, |omega| <= omega_max, |alpha| <= alpha_max at every
     tick, whatever the targets do. `flat` is the controller's reference (Reference.flat layout).
+    In Python floats with a quaternion attitude: it runs every tick (about 25 us, not 150 with
+    numpy's small-array overhead).
     """
 
     K = 10.0  # 1/s: how fast the acceleration follows the wanted velocity (0.1 s)
 
     def __init__(self, bounds: Bounds, r_flat):
         self.b = bounds
-        r = np.asarray(r_flat, dtype=float)
-        self.R = r[:9].reshape(3, 3).copy()
-        self.p = r[9:12].copy()
-        self.w = r[12:15].copy()  # body
-        self.v = self.R @ r[15:18]  # world
-        self.alpha = r[18:21].copy()
-        self.a = self.R @ (r[21:24] + np.cross(self.w, r[15:18]))
-        self.p_target, self.R_target = self.p.copy(), self.R.copy()
-        self.flat = tuple(r.tolist())
+        r = [float(x) for x in r_flat]
+        R = np.array(r[:9]).reshape(3, 3)
+        self.q = _quat_of(R)
+        self.p = tuple(r[9:12])
+        self.w = tuple(r[12:15])  # body
+        self.v = tuple((R @ r[15:18]).tolist())  # world
+        self.alpha = tuple(r[18:21])
+        self.a = tuple((R @ (np.array(r[21:24]) + np.cross(r[12:15], r[15:18]))).tolist())
+        self.p_target, self.q_target = self.p, self.q
+        self.flat = tuple(r)
 
-    def stopping_point(self) -> np.ndarray:
+    @property
+    def R(self) -> np.ndarray:
+        return np.array(_qrot(self.q)).reshape(3, 3)
+
+    @property
+    def R_target(self) -> np.ndarray:
+        return np.array(_qrot(self.q_target)).reshape(3, 3)
+
+    @R_target.setter
+    def R_target(self, R) -> None:
+        self.q_target = _quat_of(R)
+
+    def stopping_point(self) -> tuple:
         """Where the position comes to rest braking at half a_max from now (the hold target)."""
-        s = float(np.linalg.norm(self.v))
-        return self.p + (self.v * (s / self.b.accel_m_s2) if s > 0.0 else 0.0)
+        k = _norm(self.v) / self.b.accel_m_s2
+        return tuple(p + v * k for p, v in zip(self.p, self.v))
 
     @property
     def at_rest(self) -> bool:
         """Settled to a millimetre and a milliradian: a landing may start from here."""
-        return (
-            float(np.linalg.norm(self.v)) < 1e-3 and float(np.linalg.norm(self.w)) < 1e-3
-            and float(np.linalg.norm(self.p_target - self.p)) < 1e-3 and float(np.linalg.norm(_log(self.R.T @ self.R_target))) < 1e-3
-        )  # fmt: skip
+        dp = tuple(a - b for a, b in zip(self.p_target, self.p))
+        return _norm(self.v) < 1e-3 and _norm(self.w) < 1e-3 and _norm(dp) < 1e-3 and _norm(_qlog_err(self.q, self.q_target)) < 1e-3
+
+    def _chase(self, e, v, speed, accel, dt):
+        """One step of the wanted-velocity law on error e: returns (new rate, acceleration)."""
+        K = self.K
+        d = _norm(e)
+        want = _scaled(e, min(speed, math.sqrt(accel * d), 0.25 * K * d) / d) if d > 0.0 else (0.0, 0.0, 0.0)
+        a = _clamped(tuple(K * (x - y) for x, y in zip(want, v)), accel)
+        return _clamped(tuple(x + y * dt for x, y in zip(v, a)), speed), a
 
     def step(self, dt: float) -> tuple:
-        b, K = self.b, self.K
-        k = K / 4.0
-        e = self.p_target - self.p
-        d = float(np.linalg.norm(e))
-        v_want = e * (min(b.speed_m_s, math.sqrt(b.accel_m_s2 * d), k * d) / d) if d > 0.0 else np.zeros(3)
-        a = _clamp_norm(K * (v_want - self.v), b.accel_m_s2)
-        v_new = _clamp_norm(self.v + a * dt, b.speed_m_s)
-        self.p = self.p + 0.5 * (self.v + v_new) * dt
-        self.v, self.a = v_new, a
-        er = _log(self.R.T @ self.R_target)  # body frame
-        th = float(np.linalg.norm(er))
-        w_want = er * (min(b.rate_rad_s, math.sqrt(b.angular_accel_rad_s2 * th), k * th) / th) if th > 0.0 else np.zeros(3)
-        alpha = _clamp_norm(K * (w_want - self.w), b.angular_accel_rad_s2)
-        w_new = _clamp_norm(self.w + alpha * dt, b.rate_rad_s)
-        self.R = self.R @ _exp(0.5 * (self.w + w_new) * dt)
-        self.w, self.alpha = w_new, alpha
-        R = self.R
-        vb = R.T @ self.v
-        dv = R.T @ self.a - np.cross(self.w, vb)
-        self.flat = (*R.ravel().tolist(), *self.p.tolist(), *self.w.tolist(), *vb.tolist(), *self.alpha.tolist(), *dv.tolist())
+        b = self.b
+        e = tuple(t - p for t, p in zip(self.p_target, self.p))
+        v_new, self.a = self._chase(e, self.v, b.speed_m_s, b.accel_m_s2, dt)
+        self.p = tuple(p + 0.5 * (v0 + v1) * dt for p, v0, v1 in zip(self.p, self.v, v_new))
+        self.v = v_new
+        w_new, self.alpha = self._chase(_qlog_err(self.q, self.q_target), self.w, b.rate_rad_s, b.angular_accel_rad_s2, dt)
+        q = _qmul(self.q, _qexp(tuple(0.5 * (w0 + w1) * dt for w0, w1 in zip(self.w, w_new))))
+        n = math.sqrt(sum(x * x for x in q))
+        self.q = tuple(x / n for x in q)
+        self.w = w_new
+        r00, r01, r02, r10, r11, r12, r20, r21, r22 = R = _qrot(self.q)
+        vx, vy, vz = self.v
+        vb = (r00 * vx + r10 * vy + r20 * vz, r01 * vx + r11 * vy + r21 * vz, r02 * vx + r12 * vy + r22 * vz)  # R^T v
+        ax, ay, az = self.a
+        ab = (r00 * ax + r10 * ay + r20 * az, r01 * ax + r11 * ay + r21 * az, r02 * ax + r12 * ay + r22 * az)
+        wx, wy, wz = self.w
+        dv = (ab[0] - (wy * vb[2] - wz * vb[1]), ab[1] - (wz * vb[0] - wx * vb[2]), ab[2] - (wx * vb[1] - wy * vb[0]))
+        self.flat = (*R, *self.p, *self.w, *vb, *self.alpha, *dv)
         return self.flat
 
     def sample_flat(self, t: float) -> tuple:  # a Trajectory for the mission's timeline
         return self.flat
-
-
-def level_with_yaw(yaw: float) -> np.ndarray:
-    c, s = math.cos(yaw), math.sin(yaw)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 class LiveSetpoints:
@@ -333,11 +402,11 @@ class LiveSetpoints:
                 self.resumed += 1
                 out.append(("info", "setpoint stream resumed"))
             if t.position_ned_m is not None:
-                sm.p_target = t.position_ned_m
-            if t.attitude is not None:
-                sm.R_target = t.attitude
+                sm.p_target = tuple(t.position_ned_m.tolist())
+            if t.quaternion is not None:
+                sm.q_target = t.quaternion
             elif t.yaw_rad is not None:
-                sm.R_target = level_with_yaw(t.yaw_rad)
+                sm.q_target = (math.cos(0.5 * t.yaw_rad), 0.0, 0.0, math.sin(0.5 * t.yaw_rad))  # level, that heading
         elif self.holding_since is None:
             self.holding_since = now
             self.timeouts += 1

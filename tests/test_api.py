@@ -125,18 +125,66 @@ def test_the_smoother_stays_within_its_bounds_and_reaches_the_target():
     prev_v = np.zeros(3)
     for k in range(3000):
         if k % 500 == 0:  # a new target far away, with a new attitude: jumps the reference must not copy
-            sm.p_target = rng.uniform(-3, 3, size=3)
+            sm.p_target = tuple(rng.uniform(-3, 3, size=3))
             sm.R_target = exp_so3(rng.normal(size=3) * 0.8)
         sm.step(dt)
         assert np.linalg.norm(sm.v) <= b.speed_m_s + 1e-9 and np.linalg.norm(sm.a) <= b.accel_m_s2 + 1e-9
         assert np.linalg.norm(sm.w) <= b.rate_rad_s + 1e-9 and np.linalg.norm(sm.alpha) <= b.angular_accel_rad_s2 + 1e-9
-        assert np.linalg.norm(sm.v - prev_v) <= b.accel_m_s2 * dt + 1e-9  # no velocity jump
-        prev_v = sm.v.copy()
-    sm.p_target, sm.R_target = np.array([0.3, 0.2, -1.0]), exp_so3(np.array([0.0, 0.0, 1.0]))
+        assert np.linalg.norm(np.subtract(sm.v, prev_v)) <= b.accel_m_s2 * dt + 1e-9  # no velocity jump
+        prev_v = np.array(sm.v)
+    sm.p_target, sm.R_target = (0.3, 0.2, -1.0), exp_so3(np.array([0.0, 0.0, 1.0]))
     for _ in range(4000):
         sm.step(dt)
     assert sm.at_rest
-    assert np.linalg.norm(sm.p - sm.p_target) < 1e-3 and np.linalg.norm(log_so3(sm.R.T @ sm.R_target)) < 1e-3
+    assert np.linalg.norm(np.subtract(sm.p, sm.p_target)) < 1e-3 and np.linalg.norm(log_so3(sm.R.T @ sm.R_target)) < 1e-3
+    # the flat reference is consistent with the state: R, p, body twist
+    f = np.array(sm.flat)
+    assert np.allclose(f[:9].reshape(3, 3), sm.R) and np.allclose(f[9:12], sm.p) and np.allclose(f[15:18], sm.R.T @ np.array(sm.v))
+
+
+def test_live_setpoints_abandon_the_rest_of_the_plan_and_land_from_rest():
+    from hexa_offboard.mission import GoTo, Mission
+
+    dep = load_deployment(SITL)
+    m = Mission(dep.mission)  # the YAML's: take-off, the paper's trajectory, land
+    m.start(0.0, np.eye(4))
+    assert m.flight_end < math.inf
+    b = Bounds(1.0, 1.2, 1.0, 10.0, "")
+    sm = Smoother(b, m.reference_flat(5.0))
+    m.engage_live(5.0, sm)
+    assert m.phase(5.0) == "live" and m.phase(1e4) == "live"  # nothing planned after now is flown
+    assert not m.flight_complete(1e4)  # nor its landing: the stream's timeout lands
+    with pytest.raises(ValueError, match="live setpoints"):
+        m.queue(GoTo((0.0, 0.0, -1.0), None, 2.0), 6.0)
+    sm.p_target = (0.5, 0.0, -1.5)
+    for k in range(50):
+        sm.step(0.004)
+    m.begin_landing(5.2)  # a signal while the reference moves: it comes to rest first
+    assert m.live_landing_due() and m.landing is None and m.phase(5.2) == "stopping"
+    sm.p_target = sm.stopping_point()
+    for k in range(5000):
+        sm.step(0.004)
+    assert sm.at_rest
+    m.land_from_live(30.0)
+    assert m.landing is not None and np.allclose(m.reference_flat(30.0)[9:12], sm.p, atol=1e-9)
+
+
+def test_a_callable_trajectory_gets_its_twist_and_its_derivative_right():
+    """Against the closed form: yaw = 0.5 sin t about NED z, position (sin t, 0, -1)."""
+    from hexa_offboard.api import _PoseFunction
+
+    traj = _PoseFunction(lambda t: (PositionNed(math.sin(t), 0.0, -1.0), Attitude(yaw_deg=math.degrees(0.5 * math.sin(t)))), np.array([1.0, 2.0, 0.0]))
+    for t in (0.0, 0.7, 2.0):
+        f = np.array(traj.sample_flat(t))
+        yaw = 0.5 * math.sin(t)
+        R = f[:9].reshape(3, 3)
+        assert np.allclose(f[9:12], [1.0 + math.sin(t), 2.0, -1.0])
+        assert np.allclose(R @ [1, 0, 0], [math.cos(yaw), math.sin(yaw), 0.0])
+        assert np.allclose(f[12:15], [0.0, 0.0, 0.5 * math.cos(t)], atol=1e-6)  # body rate
+        assert np.allclose(R @ f[15:18], [math.cos(t), 0.0, 0.0], atol=1e-6)  # R v_body = d(xi)/dt
+        assert np.allclose(f[18:21], [0.0, 0.0, -0.5 * math.sin(t)], atol=1e-4)
+        w, v = f[12:15], f[15:18]
+        assert np.allclose(R @ (f[21:24] + np.cross(w, v)), [-math.sin(t), 0.0, 0.0], atol=1e-4)  # d2(xi)/dt2
 
 
 # ------------------------------------------------------------------------ the API in flight

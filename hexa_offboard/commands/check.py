@@ -166,10 +166,25 @@ def gather(dep) -> tuple[dict, list[str]]:
             "heartbeat_timeout_s": link.heartbeat_timeout_s,
             "on_signal": dep.failsafe.on_signal,
         },
+        "setpoints": _setpoints_info(dep),
         "logging_dir": dep.logging.dir,
         "warnings": warnings,
     }
     return info, warnings
+
+
+def _setpoints_info(dep) -> dict | None:
+    """Live setpoints (docs/api.md): the endpoint, the timeouts, the wrench-derived bounds."""
+    sp = dep.setpoints
+    if not sp.enabled:
+        return None
+    import math
+
+    from hexa_offboard.setpoints import bounds_from_airframe
+
+    b = bounds_from_airframe(dep.airframe, dep.control.gravity, sp.max_speed_m_s, math.radians(sp.max_rate_deg_s), sp.reference_share, sp.torque_share)
+    return {"listen": sp.listen, "timeout_s": sp.timeout_s, "land_after_s": sp.land_after_s, "speed_m_s": b.speed_m_s, "accel_m_s2": b.accel_m_s2,
+            "rate_rad_s": b.rate_rad_s, "angular_accel_rad_s2": b.angular_accel_rad_s2, "derivation": b.how}  # fmt: skip
 
 
 def _matrix_text(m) -> str:
@@ -218,6 +233,12 @@ def _print(info: dict) -> None:
         f"failsafes: telemetry older than {f['telemetry_timeout_s']:g} s -> {f['on_telemetry_loss']}; no heartbeat for {f['heartbeat_timeout_s']:g} s -> {f['on_fc_lost']}; "
         f"SIGINT/SIGTERM -> {f['on_signal']}"
     )
+    sp = info["setpoints"]
+    if sp is not None:
+        print(
+            f"live setpoints on UDP {sp['listen']}: hold after {sp['timeout_s']:g} s without one, land {sp['land_after_s']:g} s later; "
+            f"reference bounds {sp['speed_m_s']:g} m/s, {sp['accel_m_s2']:.3g} m/s^2, {math.degrees(sp['rate_rad_s']):g} deg/s, {sp['angular_accel_rad_s2']:.3g} rad/s^2 ({sp['derivation']})"
+        )
     print(f"logs: {info['logging_dir']}")
     for w in info["warnings"]:
         print(f"warning: {w}")
