@@ -111,7 +111,42 @@ def run(quick: bool = False) -> dict:
     base_tick = time_calls(numpy_tick, numpy_cases, repeats=max(1, reps // 4))
     out["service_track_tick"] = summary_us(time_calls(s._track, track_args, repeats=reps), base_tick)
     out["service_track_tick"]["note"] = "OffboardService._track warm, no socket: controller, allocation, motor map, pack, log row"
+    out.update(_live_and_api(dep, s, reps))
     return out
+
+
+def _live_and_api(dep, s, reps) -> dict:
+    """What live setpoints and the API's follow() add to a tick (no baseline: nothing did it before)."""
+    import math
+    from dataclasses import replace
+
+    from hexa_offboard.api import Attitude, PositionNed, _PoseFunction
+    from hexa_offboard.setpoints import LiveSetpoints, bounds_from_airframe
+
+    sp = replace(dep.setpoints, enabled=True)
+    b = bounds_from_airframe(dep.airframe, float(s.gravity[2]), sp.max_speed_m_s, math.radians(sp.max_rate_deg_s), sp.reference_share, sp.torque_share)
+    live = LiveSetpoints(sp, b, 1, 191)
+    live.start_flight(np.zeros(3))
+    live.engage(0.0, s.mission.reference_flat(4.0))
+    from hexa_offboard.se3 import rot_to_quat
+
+    rng = np.random.default_rng(3)
+    args = []
+    for k in range(200):
+        q = exp_so3(rng.normal(scale=0.2, size=3))
+        args.append((k * 0.004, k, tuple(rng.uniform(-1, 1, size=2).tolist()) + (-1.2,), tuple(rot_to_quat(q).tolist())))
+
+    def live_tick(now, ms, xyz, q):  # one setpoint pair in, one reference step out
+        live.gate.position(now, "b", ms, 1, 191, 1, 8 | 16 | 32 | 64 | 128 | 256 | 1024 | 2048, xyz, (0.0, 0.0, 0.0), 0.0)
+        live.gate.attitude(now, "b", ms, 1, 191, 7, q)
+        live.step(now, 0.004)
+
+    fig = _PoseFunction(lambda t: (PositionNed(0.6 * math.sin(t), 0.3 * math.sin(2 * t), -1.2), Attitude(roll_deg=8 * math.sin(t), yaw_deg=30 * math.sin(t))), np.zeros(3))
+    return {
+        "live_setpoint_tick": {**summary_us(time_calls(live_tick, args, repeats=reps)), "note": "SetpointGate position + attitude, then LiveSetpoints.step (the Smoother)"},
+        "api_follow_sample": {**summary_us(time_calls(fig.sample_flat, [(0.01 * k,) for k in range(200)], repeats=reps)),
+                              "note": "a callable trajectory's flat reference (5 poses, central differences): what follow() adds to a tick"},  # fmt: skip
+    }
 
 
 def main() -> None:

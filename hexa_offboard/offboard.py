@@ -539,8 +539,16 @@ class OffboardService:
             if now >= next_flush:
                 self._flush()
                 next_flush = now + flush_every
-            for hook in list(self.tick_hooks):
-                hook(now)
+            for hook in list(self.tick_hooks):  # the API's: a bug there stops streaming like one in a tick
+                try:
+                    hook(now)
+                except Exception as exc:
+                    import traceback
+
+                    if self.events is not None:
+                        self.events.append(traceback.format_exc().encode("utf-8", "replace"))
+                    machine.fault(now, f"internal error in a tick hook: {exc!r}; stopped streaming")
+                    self.tick_hooks.remove(hook)
             if machine.done:
                 break
             deadline += period
