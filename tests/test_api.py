@@ -266,6 +266,36 @@ def test_a_pilot_takeover_during_a_goto_raises_and_nothing_more_is_sent(tmp_path
     assert seen["sent_at_end"] == seen["sent_at_raise"]  # leaving the block asked nothing of a pilot who took over
 
 
+def test_telemetry_lost_during_a_goto_raises_link_lost(tmp_path, lockstep_sim):
+    from hexa_offboard.api import LinkLost
+    from sitl_helpers import DropoutProxy
+
+    proxy = DropoutProxy(lockstep_sim.addresses["companion"])
+    seen = {}
+
+    async def main():
+        port = await proxy.start()
+        path = write_deployment(tmp_path, deployment_dict(f"udpout:127.0.0.1:{port}", failsafe={"telemetry_timeout_s": 0.5, "on_telemetry_loss": "stop"}))
+        clock = PacedClock(STEP)
+        async with await Vehicle.connect(path, log_dir=str(tmp_path / "logs"), clock=clock) as v:
+            await v.takeoff(height_m=1.0)
+            motion = v.goto(PositionNed(1.0, 0.0, -1.0), transit_s=6.0)
+            seen["cut"] = await clock.until(clock.now() + 1.0)
+            proxy.blocked = True  # the flight controller's telemetry stops reaching us, for good
+            try:
+                await motion
+            except LinkLost as exc:
+                seen["exc"], seen["at"] = exc, clock.now()
+        seen["summary"] = v.summary
+
+    asyncio.run(asyncio.wait_for(main(), 300))
+    assert "exc" in seen and seen["exc"].mode == "STALE_TELEMETRY" and "no telemetry" in str(seen["exc"])
+    s = seen["summary"]
+    assert s["final_mode"] == "STALE_TELEMETRY" and s["exit_code"] == 1
+    # raised at the failsafe's own time: telemetry_timeout_s after the cut, to a few ticks
+    assert 0.5 <= seen["at"] - seen["cut"] <= 0.5 + 3 * STEP
+
+
 # ------------------------------------------------------------------------ live setpoints from another process
 
 
