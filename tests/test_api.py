@@ -224,7 +224,8 @@ def test_goto_returns_within_tolerance_then_follow_and_land(tmp_path, lockstep_s
     st = seen["state"]
     assert st.mode == "ACTIVE" and st.phase == "hold" and st.home_ned_m is not None
     assert [t["to"] for t in s["transitions"]] == ["READY", "OFFBOARD", "ARMING", "ACTIVE", "LANDING", "DONE"]
-    # the whole flight was tracked (verdict limits are the deployment's; these are the measured ones)
+    # the whole flight was tracked: every reference here is fed forward at well under 1 m/s^2,
+    # so 10 cm would take a 1.35 N unmodelled force against kp2 = 13.5 N/m (measured: ~1 cm)
     assert s["verdict"]["max_position_error_m"] < 0.1 and s["saturated_fraction"] == 0.0
 
 
@@ -353,7 +354,12 @@ def test_streamed_setpoints_are_validated_then_the_vehicle_holds_and_lands(tmp_p
     # hold: timeout_s after the last setpoint, land land_after_s later (to a tick: the service's clock)
     last = service.live.gate.target.last_accepted - service.t0
     assert abs(landing[0]["t_s"] - (last + 0.5 + 2.0)) <= 2 * STEP
-    # during the hold the vehicle stayed where the reference braked to rest
+    # During the hold the vehicle stayed where the reference braked to rest, and the live
+    # reference was tracked. Bounds by physics, not by today's gains: the reference's
+    # acceleration is fed forward and bounded (1.17 m/s^2), so the error is what the feedback
+    # leaves of unmodelled force; 3 cm at rest or 10 cm while moving would take a steady
+    # 0.4 N / 1.35 N (3 % / 9 % of the weight) against kp2 = 13.5 N/m, and the simulator adds
+    # none beyond motor lag (measured: 0.3 mm and 5.5 mm). Stiffer gains only shrink both.
     from sitl_helpers import flight_log_of
 
     log = flight_log_of(service)
