@@ -18,6 +18,7 @@ import argparse
 import math
 import socket
 import sys
+import time
 
 from pymavlink.dialects.v20 import common as mavlink2
 
@@ -33,24 +34,45 @@ def main() -> int:
     p.add_argument("--radius", type=float, default=0.4, help="circle radius, m")
     p.add_argument("--height", type=float, default=1.0, help="height above the take-off point, m")
     p.add_argument("--bad", action="store_true", help="send one NaN and one out-of-geofence setpoint among them")
+    p.add_argument("--wait", type=float, default=30.0, help="give up after the service has been silent this long, s (default: %(default)s)")
     p.add_argument("--system-id", type=int, default=1, help="the service's link.system_id")
     p.add_argument("--component-id", type=int, default=191, help="the service's link.component_id")
     args = p.parse_args()
     host, _, port = args.endpoint.rpartition(":")
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.connect((host, int(port)))
-    sock.settimeout(10.0)  # the service answers at telemetry_hz: silence this long means it is gone
     mav = mavlink2.MAVLink(None, srcSystem=args.system_id, srcComponent=200)
     mav.robust_parsing = True
-    sock.send(mav.heartbeat_encode(mavlink2.MAV_TYPE_ONBOARD_CONTROLLER, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0).pack(mav))
+    heartbeat = mav.heartbeat_encode(mavlink2.MAV_TYPE_ONBOARD_CONTROLLER, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0).pack(mav)
+
+    def send(buf):
+        try:
+            sock.send(buf)
+        except ConnectionRefusedError:  # the service is not listening (yet): ICMP from an earlier send
+            pass
+
+    def recv():
+        """The next datagram from the service; None once it has been silent for --wait s."""
+        give_up = time.monotonic() + args.wait
+        while time.monotonic() < give_up:
+            try:
+                return sock.recv(4096)
+            except socket.timeout:  # silent: say hello again
+                send(heartbeat)
+            except ConnectionRefusedError:  # not listening (yet): the error comes at once, so wait
+                time.sleep(0.2)
+                send(heartbeat)
+        return None
+
+    sock.settimeout(1.0)
+    send(heartbeat)  # to be heard: the service answers whoever sent it a valid frame
     home = pos = None
     sent = k = 0
     t_start = None
     while sent < args.count:
-        try:
-            data = sock.recv(4096)
-        except (socket.timeout, ConnectionRefusedError) as exc:
-            print(f"stream_setpoints: the service at {args.endpoint} does not answer ({exc or 'timeout'}); sent {sent} setpoints", file=sys.stderr)
+        data = recv()
+        if data is None:
+            print(f"stream_setpoints: no answer from the service at {args.endpoint} for {args.wait:g} s; sent {sent} setpoints", file=sys.stderr)
             return 1
         msgs = mav.parse_buffer(data) or []
         for m in msgs:
@@ -59,7 +81,7 @@ def main() -> int:
             elif m.get_type() == "LOCAL_POSITION_NED":
                 pos, t_ms = (m.x, m.y, m.z), m.time_boot_ms
         if pos is None or home is None or home[2] - pos[2] < 0.8:
-            sock.send(mav.heartbeat_encode(mavlink2.MAV_TYPE_ONBOARD_CONTROLLER, mavlink2.MAV_AUTOPILOT_INVALID, 0, 0, 0).pack(mav))
+            send(heartbeat)
             continue  # one datagram per state: the service can pace on it
         if t_start is None:
             t_start = t_ms
@@ -79,7 +101,7 @@ def main() -> int:
         buf = mav.set_position_target_local_ned_encode(t_ms, args.system_id, args.component_id, mavlink2.MAV_FRAME_LOCAL_NED, POS_ONLY,
                                                        x, y, z, 0, 0, 0, 0, 0, 0, 0.0, 0).pack(mav)  # fmt: skip
         buf += mav.set_attitude_target_encode(t_ms, args.system_id, args.component_id, ATT_ONLY, q, 0, 0, 0, 0.0).pack(mav)
-        sock.send(buf)
+        send(buf)
         sent += 1
     print(f"stream_setpoints: sent {sent} setpoints; stopping (the service holds, then lands)")
     return 0

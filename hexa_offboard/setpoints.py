@@ -371,6 +371,7 @@ class LiveSetpoints:
         self.holding_since: float | None = None
         self.timeouts = 0  # times the stream stopped
         self.resumed = 0
+        self._last_step = None
 
     def start_flight(self, home_ned) -> None:
         self.gate.home = np.asarray(home_ned, dtype=float).copy()
@@ -388,7 +389,12 @@ class LiveSetpoints:
         return self.smoother
 
     def step(self, now: float, dt: float, landing: bool = False) -> list[tuple[str, str]]:
-        """Advance the reference one tick; returns events (level, text) for the log."""
+        """Advance the reference to `now` (by `dt`, the control period, on the first step; then by
+        the time since the last step, so skipped deadlines do not slow the reference down: the
+        bounds hold whatever the step). Returns events (level, text) for the log."""
+        if self._last_step is not None:
+            dt = min(max(now - self._last_step, 0.0), 10.0 * dt)  # a stall longer than that is the failsafes' business
+        self._last_step = now
         out = []
         sm, t = self.smoother, self.gate.target
         fresh = now - t.last_accepted <= self.cfg.timeout_s
