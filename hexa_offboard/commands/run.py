@@ -12,7 +12,9 @@ auto_arm, off by default) ask for OFFBOARD and arm; then fly the mission with th
 SE(3) controller and the control allocator at control.rate_hz (250 Hz by default), land, and
 stop. The pilot can take over at any time by leaving OFFBOARD: the service stops commanding at
 once. SIGINT/SIGTERM land first (failsafe.on_signal: land) or stop streaming (stop); a second
-signal always stops streaming.
+signal always stops streaming. With setpoints.enabled, other processes can steer the vehicle
+with live MAVLink position + attitude setpoints on a loopback endpoint (docs/api.md); the
+Python API (hexa_offboard.api) runs this same service from your own asyncio program.
 
 Writes a flight log (one CSV row per tick), a .tlog of the MAVLink traffic, events.log and
 summary.json into a new folder under logging.dir (default ./logs), and prints a status line
