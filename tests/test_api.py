@@ -339,8 +339,13 @@ def test_streamed_setpoints_are_validated_then_the_vehicle_holds_and_lands(tmp_p
         clock.proc = subprocess.Popen([sys.executable, os.path.join(ROOT, "examples", "stream_setpoints.py"), "--endpoint", f"127.0.0.1:{sp_port}",
                                        "--count", str(count), "--bad"], stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
 
-    service, code, _ = fly(tmp_path, data, scenario, clock=clock)
-    out, err = clock.proc.communicate(timeout=30)
+    try:
+        service, code, _ = fly(tmp_path, data, scenario, clock=clock)
+        out, err = clock.proc.communicate(timeout=60)
+    finally:
+        if clock.proc is not None and clock.proc.poll() is None:  # never leave the streamer behind
+            clock.proc.kill()
+            clock.proc.wait()
     assert clock.proc.returncode == 0, err.decode()
     s = service.summary_data
     sp = s["setpoints"]
