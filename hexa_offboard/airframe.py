@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import math
 import os
+import warnings
 from dataclasses import dataclass, field
 from functools import cached_property
 
@@ -48,6 +49,7 @@ class Airframe:
     rotors: tuple[Rotor, ...]
     source: str = "<code>"
     motor_config: dict | None = field(default=None)  # raw `motor:` section, read by motors.py
+    hardware_config: dict | None = field(default=None)  # raw `hardware:` section, read by sim/physics.py
 
     @cached_property
     def effectiveness(self) -> np.ndarray:
@@ -173,6 +175,7 @@ def airframe_from_section(sec: Section) -> Airframe:
         raise sec.error("inertia", "must be symmetric")
     if np.any(np.linalg.eigvalsh(inertia) <= 0.0):
         raise sec.error("inertia", "must be positive definite")
+    check_inertia_physical(sec, inertia, sec.boolean("inertia_check", True))
     has_geometry, has_rotors = sec.has("geometry"), sec.has("rotors")
     if has_geometry == has_rotors:
         raise sec.error(None, "give exactly one of 'geometry' (the paper's tilted hexagon) or 'rotors' (a list)")
@@ -185,8 +188,40 @@ def airframe_from_section(sec: Section) -> Airframe:
     motor = sec.raw("motor", None)
     if motor is not None and not isinstance(motor, dict):
         raise sec.error("motor", "expected a mapping")
+    hardware = sec.raw("hardware", None)
+    if hardware is not None and not isinstance(hardware, dict):
+        raise sec.error("hardware", "expected a mapping")
     sec.finish()
-    return Airframe(name, mass, inertia, rotors, source=sec.source, motor_config=motor)
+    return Airframe(name, mass, inertia, rotors, source=sec.source, motor_config=motor, hardware_config=hardware)
+
+
+class InertiaWarning(UserWarning):
+    """An airframe file switched the physical-inertia check off (`inertia_check: off`)."""
+
+
+def inertia_violation(J) -> str | None:
+    """Why a symmetric positive-definite J cannot be a rigid body's inertia, or None.
+
+    The principal moments of any mass distribution satisfy the triangle inequalities
+    J1 + J2 >= J3 (and cyclically): J1 + J2 - J3 = 2 * integral of z^2 dm >= 0 in principal
+    axes. Only the largest moment can violate it, so one comparison suffices; a flat plate is
+    the equality case, allowed to rounding."""
+    p = np.sort(np.linalg.eigvalsh(np.asarray(J, dtype=float)))
+    if p[0] + p[1] < p[2] * (1.0 - 1e-9):
+        return (f"principal moments {p[0]:g}, {p[1]:g}, {p[2]:g} kg m^2 violate the triangle inequality "
+                f"{p[0]:g} + {p[1]:g} >= {p[2]:g}: no mass distribution has this inertia")
+    return None
+
+
+def check_inertia_physical(sec: Section, J, check: bool) -> None:
+    """ConfigError naming the file and `inertia` for a non-physical inertia; with
+    `inertia_check: off` a warning instead (the paper's diag(0.5, 0.5, 2) needs it)."""
+    reason = inertia_violation(J)
+    if reason is None:
+        return
+    if check:
+        raise sec.error("inertia", reason + " (to use it anyway, e.g. to reproduce a paper, set inertia_check: off)")
+    warnings.warn(f"{sec.source}: inertia: {reason}; accepted because inertia_check is off", InertiaWarning, stacklevel=3)
 
 
 def _thrust_limits(sec: Section) -> tuple[float, float]:

@@ -10,6 +10,8 @@ from hexa_offboard import cli
 from hexa_offboard.airframe import (
     FLU_TO_FRD,
     Airframe,
+    InertiaWarning,
+    inertia_violation,
     load_airframe,
     paper_hexarotor,
     tilted_hexagon_rotors,
@@ -198,3 +200,35 @@ def test_misspelt_required_key_is_pointed_out(tmp_path):
     with pytest.raises(ConfigError) as exc:
         load_airframe(str(path))
     assert exc.value.key == "mass" and "'mas'" in str(exc.value)
+
+
+# ------------------------------------------------------------------ physical inertia (issue 14)
+
+PAPER_YAML = os.path.join(CONFIG, "paper_hexarotor.yaml")
+
+
+def test_inertia_triangle_inequality():
+    assert inertia_violation(np.diag([0.021, 0.021, 0.038])) is None
+    assert inertia_violation(np.diag([0.02, 0.02, 0.04])) is None  # a flat plate: equality
+    assert "0.5 + 0.5 >= 2" in inertia_violation(np.diag([0.5, 0.5, 2.0]))
+    # rotated: the principal moments count, not the diagonal
+    c, s = math.cos(0.3), math.sin(0.3)
+    Q = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]]) @ np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+    assert inertia_violation(Q @ np.diag([0.5, 0.5, 2.0]) @ Q.T) is not None
+
+
+def test_unphysical_inertia_is_refused_unless_switched_off(tmp_path):
+    import yaml
+
+    with open(PAPER_YAML) as fh:
+        data = yaml.safe_load(fh)
+    del data["inertia_check"]
+    path = tmp_path / "p.yaml"
+    path.write_text(yaml.safe_dump(data))
+    with pytest.raises(ConfigError) as exc:
+        load_airframe(str(path))
+    assert exc.value.key == "inertia" and exc.value.source == str(path)
+    assert "triangle inequality" in exc.value.reason and "inertia_check: off" in exc.value.reason
+    with pytest.warns(InertiaWarning, match="accepted because inertia_check is off"):
+        af = load_airframe(PAPER_YAML)  # the repository's paper airframe says inertia_check: off
+    assert np.allclose(af.inertia, np.diag([0.5, 0.5, 2.0]))

@@ -4,6 +4,7 @@
 name: paper-hexarotor
 mass: 0.6                 # kg (Section V)
 inertia: [0.5, 0.5, 2.0]  # kg m^2, diagonal (Section V)
+inertia_check: off        # the paper's values are not physical: Jzz = 2 > Jxx + Jyy = 1 (docs/paper-notes.md)
 geometry:
   type: tilted_hexagon
   arm_length: 0.5         # m (chosen: the paper's simulation does not give L)
