@@ -160,8 +160,9 @@ def test_missing_airframe_file_is_a_config_error(tmp_path, capsys):
 
 def test_realistic_airframe_hovers_at_every_orientation_with_margin():
     """Hovering at attitude R needs the body force m g (R^T up) at zero torque, i.e. every body
-    direction d: lambda = M^-1 [0; m g d]. |lambda_k| is largest for d along row k of M^-1[:, 3:],
-    where it equals m g |row k|; the margin is the thrust limit over the largest of these."""
+    direction d: lambda = M^-1 [0; m g d]. lambda_k is largest (most negative) for d along (against)
+    row k of M^-1[:, 3:], where it equals +m g |row k| (-m g |row k|); the margin is the thrust
+    limit of that sign over the largest of these (reverse thrust is the weaker here)."""
     from hexa_offboard.design import airframe_report
 
     af = load_airframe(os.path.join(CONFIG, "tilted_hex_1p5kg.yaml"))
@@ -170,18 +171,20 @@ def test_realistic_airframe_hovers_at_every_orientation_with_margin():
     B = np.linalg.inv(af.effectiveness)[:, 3:]
     worst = []
     for k in range(6):
-        d = B[k] / np.linalg.norm(B[k])
-        lam = B @ (weight * d)
-        assert np.allclose(af.effectiveness @ lam, np.concatenate([np.zeros(3), weight * d]))
-        worst.append(np.max(np.abs(lam) / af.thrust_max))
+        for sign in (1.0, -1.0):
+            d = sign * B[k] / np.linalg.norm(B[k])
+            lam = B @ (weight * d)
+            assert np.allclose(af.effectiveness @ lam, np.concatenate([np.zeros(3), weight * d]))
+            worst.append(np.max(np.where(lam > 0, lam / af.thrust_max, lam / af.thrust_min)))
     margin = 1.0 / max(worst)
-    assert margin > 1.3
+    assert margin > 1.2
     assert airframe_report(af).hover_margin == pytest.approx(margin, rel=1e-9)
     # Any other orientation needs less of the worst rotor.
     rng = np.random.default_rng(0)
     d = rng.normal(size=(500, 3))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
-    assert np.max(np.abs(d @ (weight * B.T)) / af.thrust_max) <= max(worst) + 1e-12
+    lam = d @ (weight * B.T)
+    assert np.max(np.where(lam > 0, lam / af.thrust_max, lam / af.thrust_min)) <= max(worst) + 1e-12
 
 
 def test_paper_config_matches_the_parametrisation():

@@ -212,7 +212,7 @@ def test_realistic_airframe_report():
     rep = design.airframe_report(af)
     assert rep.rank == 6
     assert rep.hover_margin == pytest.approx(rep.zero_torque_force_radius / (af.mass * 9.81))
-    assert rep.hover_margin > 1.3
+    assert rep.hover_margin > 1.2  # reverse thrust (0.6 of forward) is what limits it
     # The zero-torque slice is inside the torque-free force set.
     assert rep.zero_torque_force_radius <= rep.F_min + 1e-9
 

@@ -24,7 +24,24 @@ def with_motor(af, motor):
 
 @pytest.fixture(scope="module")
 def real():
-    return load_airframe(REAL)
+    """The realistic airframe with a symmetric +-12 N signed-square map (the file has a measured
+    table, tested in test_realistic_airframe_map_is_the_published_table): round numbers."""
+    af = load_airframe(REAL)
+    rotors = tuple(dataclasses.replace(r, thrust_min=-12.0, thrust_max=12.0) for r in af.rotors)
+    return dataclasses.replace(af, rotors=rotors, motor_config={"model": "signed_square", "dead_band": 0.05})
+
+
+def test_realistic_airframe_map_is_the_published_table():
+    # Flashhobby A2807 1800KV + Gemfan 7040 on 4S: grams at 40..100 % throttle (the YAML's source).
+    af = load_airframe(REAL)
+    mm = MotorMap.from_airframe(af)
+    grams = [646, 793, 931, 1072, 1280, 1519, 1614]
+    u = [0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0]
+    np.testing.assert_allclose(mm.command_to_thrust(u[:6]), np.array(grams[:6]) * 9.80665e-3, atol=0.006)
+    assert af.thrust_max[0] == pytest.approx(1.614 * 9.80665, abs=0.01)
+    # Reverse: 0.6 of forward at the same |command| (assumed, see the YAML).
+    np.testing.assert_allclose(-mm.command_to_thrust([-x for x in u[:6]]), 0.6 * mm.command_to_thrust(u[:6]), atol=0.01)
+    assert af.thrust_min[0] == pytest.approx(-0.6 * af.thrust_max[0], abs=0.01)
 
 
 def test_signed_square_values_and_round_trip(real):
@@ -160,7 +177,7 @@ def test_property_any_thrust_or_command_is_safe(values):
     u = _MAP.thrust_to_command(values)
     assert np.all(np.isfinite(u)) and np.all(np.abs(u) <= 1.0)
     t = _MAP.command_to_thrust(values)
-    assert np.all(np.isfinite(t)) and np.all(t >= -12.0) and np.all(t <= 12.0)
+    assert np.all(np.isfinite(t)) and np.all(t >= _MAP.thrust_min) and np.all(t <= _MAP.thrust_max)
 
 
 _G = np.array([0.0, 0.0, 9.81])

@@ -58,7 +58,8 @@ def test_climb_acceleration_matches_thrust_minus_weight(airframe):
     v = Vehicle(airframe, motor_time_constant=0.0)
     u = 0.7
     v.set_commands(np.full(6, u))
-    total_up = 6 * airframe.thrust_max[0] * u * u * -airframe.effectiveness[5, 0]
+    thrust = MotorMap.from_airframe(airframe).command_to_thrust(np.full(6, u))[0]
+    total_up = 6 * thrust * -airframe.effectiveness[5, 0]
     a_up = total_up / airframe.mass - G
     T = 0.5
     for _ in range(500):
@@ -229,13 +230,14 @@ def test_core_failsafe_lands_and_disarms_without_sockets():
     cfg = config_from_data({"airframe": AIRFRAME}, "test", ROOT)
     core = SimCore(cfg)
     ap, v = core.autopilot, core.vehicle
+    climb = np.full(6, hover_command(cfg.airframe, 1.33))
     for _ in range(120):
-        ap.on_setpoint(core.time, np.full(6, 0.62))
+        ap.on_setpoint(core.time, climb)
         core.advance(core.time + 0.01)
     assert ap.command_set_mode(core.time, 1, 6, 0) == mav.MAV_RESULT_ACCEPTED
     assert ap.command_arm(core.time, 1, 0, v.landed) == mav.MAV_RESULT_ACCEPTED
     for _ in range(150):
-        ap.on_setpoint(core.time, np.full(6, 0.62))
+        ap.on_setpoint(core.time, climb)
         core.advance(core.time + 0.01)
     last = core.time
     assert v.state.p[2] < -0.3
