@@ -7,8 +7,20 @@ simulator:
   system_id: 1
   component_id: 1
   physics_rate: 1000            # Hz, rigid-body integration (RKMK4)
-  motor_time_constant: 0.02     # s, first-order lag from command to thrust
+  # motor_time_constant: 0.05   # s, rotor-speed lag; default: the airframe's hardware.motor.time_constant
   ground_friction: 0.6          # Coulomb coefficient of the ground contact
+  physics:                      # each effect on/off (docs/simulator.md "Physics"); the data is the airframe's hardware:
+    rotor_drag: true            # H-force -k_h |T| v_inplane at every hub
+    body_drag: true             # -1/2 rho |v| (Cd A) v per body axis
+    inflow: true                # thrust loss T (1 - V_axial / V_pitch)
+    rotor_inertia: true         # spin-up reaction -J_r dOmega/dt and gyroscopic -omega x h_r
+    battery: true               # sag V = V_oc - I R, thrust ~ (V / V_ref)^2, state of charge
+    ground_effect: false        # Cheeseman-Bennett; off: not validated for 45 deg tilted rotors
+    crash: true                 # a touch-down past crash_limits stops the vehicle for good
+    yaw_friction: true          # the gear turns on the ground once the yaw torque beats mu N r_gear
+    air_density: 1.225          # kg/m^3 (ISA sea level)
+    initial_charge: 1.0         # state of charge at start
+    crash_limits: {vertical_speed: 3.0, horizontal_speed: 1.5, tilt_deg: 30.0}   # m/s, m/s, deg at touch-down
   status_interval: 5.0          # s between the one-line status prints
   pacing:
     mode: realtime              # realtime | lockstep

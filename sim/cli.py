@@ -115,7 +115,7 @@ def run(args) -> int:
             except (NotImplementedError, RuntimeError):  # not the main thread / platform
                 pass
         pacing = f"lockstep {cfg.lockstep_step:g}s/datagram" if cfg.pacing == "lockstep" else f"realtime x{cfg.speed:g}"
-        print(f"{READY_PREFIX}; airframe {cfg.airframe.name}; pacing {pacing}; {cfg.signing.describe()}; "
+        print(f"{READY_PREFIX}; airframe {cfg.airframe.name}; pacing {pacing}; {cfg.signing.describe()}; {cfg.physics.describe()}; "
               f"links {format_links(sim)}", flush=True)
         if args.duration is not None:
             loop.call_later(args.duration, sim.stop)
@@ -131,7 +131,8 @@ def run(args) -> int:
     c = s.counters
     print(
         f"hexa-offboard sim: stopped after {time.perf_counter() - started:.1f} s wall, {s.time:.1f} s simulated; "
-        f"rx {c['rx_datagrams']} tx {c['tx_datagrams']} datagrams",
+        f"rx {c['rx_datagrams']} tx {c['tx_datagrams']} datagrams"
+        + (f"; {sim.core.vehicle.crash.describe()}" if s.crash else ""),
         flush=True,
     )
     return 0

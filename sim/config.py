@@ -23,6 +23,7 @@ from hexa_offboard.errors import ConfigError
 from hexa_offboard.signing import SigningConfig, signing_from_section
 from hexa_offboard.yamlcheck import Section, load_yaml_file
 from sim.params import PARAM_DEFS
+from sim.physics import PhysicsConfig, motor_time_constant_default, physics_from_section
 
 # Telemetry streams the simulator can send, with their default rates (Hz). PX4's onboard link
 # sends about 50 Hz attitude and 30 Hz local position; the others are typical PX4 SITL figures.
@@ -113,7 +114,7 @@ class SimConfig:
     system_id: int = 1
     component_id: int = 1
     physics_rate: float = 1000.0  # Hz
-    motor_time_constant: float = 0.02  # s, first-order lag from command to thrust
+    motor_time_constant: float = 0.02  # s, first-order lag of the rotor speed (default: the airframe's hardware.motor)
     ground_friction: float = 0.6  # Coulomb friction coefficient of the ground contact
     pacing: str = "realtime"
     speed: float = 1.0  # realtime: simulated seconds per wall second
@@ -126,6 +127,7 @@ class SimConfig:
     events: tuple = ()
     failsafe: FailsafeConfig = field(default_factory=FailsafeConfig)
     signing: SigningConfig = field(default_factory=SigningConfig)  # applied on every link
+    physics: PhysicsConfig = field(default_factory=PhysicsConfig.ideal)  # sim/physics.py
 
     def link(self, name: str) -> LinkConfig:
         for link in self.links:
@@ -185,7 +187,8 @@ def _simulator_from_section(sec: Section, airframe: Airframe, source: str, base_
     sysid = sec.integer("system_id", 1, ge=1, le=255)
     compid = sec.integer("component_id", 1, ge=1, le=255)
     physics_rate = sec.number("physics_rate", 1000.0, ge=1000.0, le=20000.0)
-    tau = sec.number("motor_time_constant", 0.02, ge=0.0, le=1.0)
+    physics = _read_physics(sec, airframe)
+    tau = sec.number("motor_time_constant", motor_time_constant_default(physics), ge=0.0, le=1.0)
     friction = sec.number("ground_friction", 0.6, ge=0.0, le=5.0)
     status_interval = sec.number("status_interval", 5.0, gt=0.0)
 
@@ -234,7 +237,13 @@ def _simulator_from_section(sec: Section, airframe: Airframe, source: str, base_
         events=events,
         failsafe=failsafe,
         signing=signing,
+        physics=physics,
     )
+
+
+def _read_physics(sec: Section, airframe: Airframe) -> PhysicsConfig:
+    """`physics:` (sim/physics.py): effect switches and parameters, with the airframe's `hardware:`."""
+    return physics_from_section(sec.section("physics", {}), airframe)
 
 
 def _read_rates(sec: Section, rates: dict) -> dict:

@@ -87,7 +87,7 @@ class SimCore:
         self.cfg = cfg
         self.params = ParamTable(_initial_params(cfg))
         af = cfg.airframe
-        self.vehicle = Vehicle(af, cfg.motor_time_constant, cfg.ground_friction, cfg.events)
+        self.vehicle = Vehicle(af, cfg.motor_time_constant, cfg.ground_friction, cfg.events, cfg.physics)
         self.autopilot = Autopilot(self.params, af.n_rotors)
         self.autoflight = AutoFlight(af, cfg.failsafe)
         rngs = make_rngs(cfg.faults.seed)

@@ -48,6 +48,8 @@ class Snapshot:
     thrusts: np.ndarray  # N
     counters: dict
     overruns: int
+    crash: dict | None = None  # sim.vehicle.Crash.as_dict() once the vehicle has crashed
+    battery: dict | None = None  # voltage (V), current (A), remaining (%), consumed_mah; NaN: not simulated
 
 
 class _LinkProtocol(asyncio.DatagramProtocol):
@@ -159,7 +161,7 @@ class Simulator:
         p = s.position
         return (
             f"t={s.time:8.2f}s mode={s.mode:<11} {'ARMED   ' if s.armed else 'disarmed'} "
-            f"{'landed' if s.landed else 'flying'} pos=({p[0]:+.2f},{p[1]:+.2f},{p[2]:+.2f}) "
+            f"{'CRASHED' if s.crash else 'landed' if s.landed else 'flying'} pos=({p[0]:+.2f},{p[1]:+.2f},{p[2]:+.2f}) "
             f"rx={c['rx_datagrams']} tx={c['tx_datagrams']} lost rx/tx={c['rx_lost']}/{c['tx_lost']} "
             f"bad={c['rx_malformed']} unknown={c['rx_unknown']} foreign={c['rx_foreign']} rejected={c['rx_rejected']}"
             + (
@@ -189,6 +191,9 @@ class Simulator:
             thrusts=v.thrusts.copy(),
             counters=core.counters.as_dict(),
             overruns=self.overruns,
+            crash=None if v.crash is None else v.crash.as_dict(),
+            battery={"voltage": v.battery_voltage, "current": v.battery_current, "remaining": v.battery_remaining,
+                     "consumed_mah": v.battery_consumed_mah},
         )
 
     # -- pacing ---------------------------------------------------------------------------

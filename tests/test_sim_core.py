@@ -71,21 +71,28 @@ def test_climb_acceleration_matches_thrust_minus_weight(airframe):
     assert np.allclose(v.specific_force, [0, 0, -total_up / airframe.mass], rtol=1e-6)
 
 
-def test_motor_lag_is_first_order(airframe):
+def test_motor_lag_is_first_order_in_rotor_speed(airframe):
+    # The lag is on the rotor speed, integrated exactly: after one time constant the speed is
+    # (1 - 1/e) of its target, whatever the step; the thrust is k Omega^2, so (1 - 1/e)^2 of its
+    # target, and the thrust reported for a step is its exact mean over the step.
     tau = 0.05
-    v = Vehicle(airframe, motor_time_constant=tau)
-    v.set_commands(np.full(6, 0.5))
-    target = airframe.thrust_max[0] * 0.25
-    for _ in range(50):  # one time constant
-        v.step(0.001)
-    assert v.thrusts[0] == pytest.approx(target * (1 - math.exp(-1.0)), rel=1e-9)
+    target = MotorMap.from_airframe(airframe).command_to_thrust(np.full(6, 0.5))[0]
+    for h, n in ((0.001, 50), (0.01, 5)):
+        v = Vehicle(airframe, motor_time_constant=tau)
+        v.set_commands(np.full(6, 0.5))
+        for _ in range(n):
+            v.step(h)
+        assert v.rotor_speeds[0] == pytest.approx((1 - math.exp(-1.0)) * math.sqrt(target / airframe.thrust_max[0]), rel=1e-12)
+        # Mean of (1 - e^(-s/tau))^2 over the last step [t0, t0 + h], times the target thrust.
+        t0 = tau - h
+        def F(s):
+            return s + 2 * tau * math.exp(-s / tau) - 0.5 * tau * math.exp(-2 * s / tau)
+        assert v.thrusts[0] == pytest.approx(target * (F(tau) - F(t0)) / h, rel=1e-12)
 
 
 def test_weight_balanced_thrust_does_not_lift_off(airframe):
     v = Vehicle(airframe, motor_time_constant=0.0)
-    up = -airframe.effectiveness[5, 0]
-    u = math.sqrt(0.999 * airframe.mass * G / (6 * up) / 12.0)
-    v.set_commands(np.full(6, u))
+    v.set_commands(np.full(6, hover_command(airframe, 0.999)))
     for _ in range(500):
         v.step(0.001)
     assert v.landed and v.state.p[2] == 0.0

@@ -11,7 +11,10 @@ import pytest
 from pymavlink.dialects.v20 import common as mav
 
 from hexa_offboard.motors import MotorMap
+from sim import SimulatorThread
 from sim.autopilot import decode_custom_mode
+from sim.client import MavClient, loopback_config
+from sim.physics import EFFECTS
 from conftest import LOCKSTEP_STEP
 
 pytestmark = pytest.mark.slow
@@ -86,8 +89,21 @@ def test_equal_commands_lift_the_vehicle_straight_up(link):
     assert handle.snapshot().position[2] < 0
 
 
-def test_yaw_torque_turns_the_vehicle_in_the_ned_positive_sense(link):
-    client, handle = link
+@pytest.fixture
+def ideal_link():
+    """`link` with every effect of sim/physics off: the rigid body and the motors only."""
+    client = MavClient()
+    handle = SimulatorThread(loopback_config(client.port, lockstep_step=STEP, physics={e: False for e in EFFECTS})).start()
+    client.connect(handle.addresses["companion"])
+    yield client, handle
+    handle.stop()
+    client.close()
+
+
+def test_yaw_torque_turns_the_vehicle_in_the_ned_positive_sense(ideal_link):
+    # Ideal physics: the rate is the torque's impulse over Jz (aerodynamic yaw damping, which
+    # the next test sees, would make that a bound only).
+    client, handle = ideal_link
     af = handle.simulator.config.airframe
     M = af.effectiveness
     tau_z = 0.05  # N m about +z FRD (down): a positive NED yaw rate, clockwise seen from above
@@ -108,6 +124,22 @@ def test_yaw_torque_turns_the_vehicle_in_the_ned_positive_sense(link):
     # after arming; on the ground friction holds the yaw) until the last sample.
     full = tau_z / af.inertia[2, 2] * (t_end - t_armed)
     assert 0.85 * full < att[-1].yawspeed <= full
+
+
+def test_yaw_torque_with_aerodynamics_turns_the_same_way_damped(link):
+    # With the rotors' H-force at the hubs and the inflow on the tilted discs, turning is damped:
+    # per rad/s about 0.02 N m from the H-force (6 rotors x 0.25 m x 0.125 m x k_h T) and as much
+    # from the inflow, so 0.05 N m settles near 1 rad/s with a time constant Jz / c ~ 1 s.
+    client, handle = link
+    af = handle.simulator.config.airframe
+    thrusts = np.linalg.pinv(af.effectiveness) @ np.array([0.0, 0.0, 0.05, 0.0, 0.0, -1.2 * af.mass * 9.81])
+    sp = client.actuator_target(MotorMap.from_airframe(af).thrust_to_command(thrusts).tolist())
+    enter_offboard_armed(client, sp)
+    t_armed = client.tick(sp)
+    client.clear()
+    t_end = stream(client, 1.0, sp)
+    rate = client.of("ATTITUDE_QUATERNION")[-1].yawspeed
+    assert 0.2 < rate < 0.8 * 0.05 / af.inertia[2, 2] * (t_end - t_armed)
 
 
 def test_setpoint_loss_triggers_failsafe_descent_touchdown_and_disarm(link):
