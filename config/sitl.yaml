@@ -73,10 +73,10 @@ telemetry:
 
 control:
   rate_hz: 250
-  gains:                        # for tilted_hex_1p5kg: about 10 rad/s attitude, 3 rad/s position
-    kp1: [2.0, 2.0, 2.0]        # N m (rotational stiffness; diagonal of Kp1)
-    kp2: 13.5                   # N/m
-    kd: [0.4, 0.4, 0.55, 9.0, 9.0, 9.0]   # diagonal of Kd on [omega_e; v_e]
+  gains:                        # for tilted_hex_1p5kg: about 10 rad/s attitude, 5 rad/s position, both ~1 damped
+    kp1: [2.0, 2.0, 2.0]        # N m (rotational stiffness; diagonal of Kp1); more costs margin against the 50 ms rotors
+    kp2: 40.0                   # N/m: stiff, because a sagging pack leaves ~4 % of the thrust short and nothing integrates
+    kd: [0.4, 0.4, 0.55, 15.0, 15.0, 15.0]   # diagonal of Kd on [omega_e; v_e]
   actuator:
     message: set_actuator_control_target  # or do_set_actuator (PX4 v1.13+ "Offboard Actuator Set")
     group: 0

@@ -30,7 +30,7 @@ def deployment_dict(connection, **sections):
         "airframe": AIRFRAME,
         "link": {"connection": connection, "fc_timeout_s": 5.0},
         "telemetry": {"rate_hz": 250},
-        "control": {"rate_hz": 250, "gains": {"kp1": [2.0, 2.0, 2.0], "kp2": 13.5, "kd": [0.4, 0.4, 0.55, 9.0, 9.0, 9.0]}},
+        "control": {"rate_hz": 250, "gains": {"kp1": [2.0, 2.0, 2.0], "kp2": 40.0, "kd": [0.4, 0.4, 0.55, 15.0, 15.0, 15.0]}},
         "handshake": {"auto_offboard": True, "auto_arm": True},
         "mission": {
             "takeoff": {"height_m": 1.0, "duration_s": 2.0},
