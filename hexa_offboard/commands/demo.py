@@ -30,7 +30,9 @@ commands sent, the control rate, tick lateness and state age (median, p99), the 
 with a rotor at its thrust limit, and where the log and the plots are (plots need the `plot`
 extra). --json prints {"ok", "position_rms_m", "attitude_rms_deg", "max_position_error_m",
 "commands_sent", "control_rate_hz", "tick_lateness_p50_us", "tick_lateness_p99_us",
-"state_age_p50_us", "saturated_fraction", "log"} instead (the live status goes to stderr).
+"state_age_p50_us", "saturated_fraction", "log", "crash"} instead (the live status goes to stderr);
+"crash" is the simulator's account of a crash (sim/physics crash limits), or null, and a crash
+is never "ok".
 
 --duration S sets how long the trajectory is flown (default: the YAML's
 mission.trajectory.duration_s, 16 s; take-off and landing add about 15 s). --lockstep runs both
@@ -198,7 +200,9 @@ def run(args) -> int:
         for child in (service, sim):
             if child is not None:
                 child.stop()
-    return _report(args, code, run_dir, say, folder)
+    # The simulator's closing line says whether the vehicle crashed (the service cannot know).
+    crash = next((line.split("; ")[-1] for line in (sim.tail if sim is not None else ()) if "crashed at" in line), None)
+    return _report(args, code, run_dir, say, folder, crash)
 
 
 def _follow(service, say, live, tty, timeout, run_dir=None):
@@ -243,7 +247,7 @@ def _follow(service, say, live, tty, timeout, run_dir=None):
     return service.popen.wait(), run_dir
 
 
-def _report(args, code, run_dir, say, folder) -> int:
+def _report(args, code, run_dir, say, folder, crash=None) -> int:
     from hexa_offboard.flightlog import flight_metrics, read_flight_log
 
     summary = {}
@@ -258,9 +262,10 @@ def _report(args, code, run_dir, say, folder) -> int:
     metrics = {}
     if log_path and os.path.exists(log_path):
         metrics = flight_metrics(read_flight_log(log_path))
-    ok = code == 0 and summary.get("final_mode") == "DONE"
+    ok = code == 0 and summary.get("final_mode") == "DONE" and crash is None
     result = {
         "ok": ok,
+        "crash": crash,
         "position_rms_m": metrics.get("position_rms_m"),
         "attitude_rms_deg": metrics.get("attitude_rms_deg"),
         "max_position_error_m": metrics.get("max_position_error_m"),
@@ -297,6 +302,8 @@ def _fmt(v, scale=1.0, digits=3):
 def _print_summary(r, summary, metrics, plots, folder, say):
     say("")
     outcome = "mission flown and landed" if r["ok"] else f"mission NOT completed ({summary.get('final_mode', 'no summary')}: {summary.get('reason', '')})"
+    if r.get("crash"):
+        outcome = f"the vehicle CRASHED ({r['crash']}); the service saw {summary.get('final_mode', 'no summary')}"
     say(f"hexa-offboard demo: {outcome}")
     say(
         f"  tracking after take-off: position RMS {_fmt(r['position_rms_m'], 100, 1)} cm (max {_fmt(r['max_position_error_m'], 100, 1)} cm), "
