@@ -23,7 +23,6 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field
 
-from hexa_offboard.errors import ConfigError
 from hexa_offboard.yamlcheck import Section
 
 RHO_SEA_LEVEL = 1.225  # kg/m^3, ISA at sea level, 15 C
@@ -304,7 +303,7 @@ def lag_step(w0: float, target: float, h: float, tau: float, k_pos: float, k_neg
 
 class Inflow:
     """Thrust with axial inflow, blade element + momentum theory with uniform inflow (Leishman,
-    Principles of Helicopter Aerodynamics, 2nd ed., sec. 3.2-3.3), at a fixed rotor speed:
+    Principles of Helicopter Aerodynamics, 2nd ed., ch. 2-3), at a fixed rotor speed:
 
         blade element   C_T = K (lambda_p - lambda_c - lambda_i)
         momentum        C_T = 2 lambda_i (lambda_c + lambda_i)
@@ -411,12 +410,3 @@ class Battery:
     def remaining(self) -> float:
         """State of charge in percent (what BATTERY_STATUS.battery_remaining carries)."""
         return 100.0 * self.charge
-
-
-def check_hardware_config(hardware_raw, source: str) -> None:
-    """Validate an airframe's raw `hardware:` section (ConfigError naming file and key)."""
-    if hardware_raw is None:
-        return
-    if not isinstance(hardware_raw, dict):
-        raise ConfigError("expected a mapping", source=source, key="hardware")
-    hardware_from_section(Section(hardware_raw, source, "hardware"))

@@ -37,6 +37,7 @@ SUITES = [
     ("allocation", "bench.bench_allocation"),
     ("mavlink", "bench.bench_mavlink"),
     ("design", "bench.bench_design"),
+    ("physics", "bench.bench_physics"),
     ("sitl", "bench.bench_sitl"),
 ]
 
