@@ -47,7 +47,14 @@ def test_receive_loss_drops_requests_and_counts_them():
     client = MavClient()
     handle = start(client, faults={"seed": 4, "rx": {"loss": 0.5}})
     try:
-        answered = sum(not math.isnan(client.tick(timeout=0.02)) for _ in range(120))
+        client.clear()
+        for _ in range(120):
+            client.tick(timeout=0.02)  # a lost request costs only this wait
+        # Count the answers by request, late ones included: on a loaded machine an answer can
+        # come after its 20 ms wait (during the next tick), and it still was not lost.
+        while client.poll(0.2):
+            pass
+        answered = len({m.ts1 for m in client.of("TIMESYNC") if m.tc1 != 0})
         handle.stop()  # then the counters are final
         c = handle.simulator.core.counters
         assert c.rx_datagrams == 120
