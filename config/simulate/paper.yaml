@@ -3,7 +3,8 @@
 # Values printed in the paper are marked (paper); values the paper leaves open are marked (chosen),
 # with the reason. Run: hexa-offboard simulate --plots out/   (docs/simulate.md)
 
-airframe: ../airframes/paper_hexarotor.yaml   # mass 0.6 kg, J = diag(0.5, 0.5, 2) kg m^2 (paper)
+airframe: ../airframes/paper_hexarotor.yaml   # mass 0.6 kg, J = diag(0.5, 0.5, 2) kg m^2 (paper; not a physical
+                                              # inertia: the airframe says inertia_check: off, loading it warns)
 body_frame: FLU          # the paper's body axes (x forward, y left, z up); the airframe file is FRD
 allocation: false        # false: the controller's wrench acts on the body unchanged, as in the
                          # paper's simulation; true: allocate it to the six rotors (thrust limits,
