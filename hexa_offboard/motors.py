@@ -9,6 +9,9 @@
     motor:
       model: table             # a measured curve, linearly interpolated, the same for every rotor
       table: [[-1.0, -9.1], [-0.5, -2.4], [0.0, 0.0], [0.5, 2.9], [1.0, 12.3]]   # [command, N]
+      thrust_scale: [1.02, 0.97, ...]   # table only, optional: rotor i gives thrust_scale[i] x the
+                                        # table (a built vehicle that differs from its model:
+                                        # campaign truths); thrust_min/max are then rotor i's own
 
 The output stage never emits NaN or Inf: a non-finite thrust becomes command 0 and is counted in
 `nonfinite_count` (NaN on the wire means "motor stop" and is only sent on purpose by the caller).
@@ -26,7 +29,7 @@ MODELS = ("signed_square", "table")
 
 
 class MotorMap:
-    def __init__(self, thrust_min, thrust_max, *, model="signed_square", dead_band=0.0, table=None, signs=None):
+    def __init__(self, thrust_min, thrust_max, *, model="signed_square", dead_band=0.0, table=None, signs=None, thrust_scale=None):
         self.thrust_min = np.asarray(thrust_min, dtype=float).copy()
         self.thrust_max = np.asarray(thrust_max, dtype=float).copy()
         self.n_rotors = self.thrust_max.size
@@ -38,6 +41,7 @@ class MotorMap:
         if model == "table":
             tab = np.asarray(table, dtype=float)
             self._cmd, self._thr = tab[:, 0].copy(), tab[:, 1].copy()
+            self._scale = np.ones(self.n_rotors) if thrust_scale is None else np.asarray(thrust_scale, dtype=float).copy()
         # Python-float copies for the scalar hot path (small numpy ops cost ~1 us each here).
         self._tmax = self.thrust_max.tolist()
         self._tneg = (-self.thrust_min).tolist()
@@ -68,11 +72,16 @@ class MotorMap:
                 signs = [math.copysign(1.0, k) for k in km]
         elif sec.has("spin"):
             raise sec.error("spin", "only used with command_sign: spin")
-        table = None
+        table = scale = None
         if model == "table":
-            table = _read_table(sec, airframe.thrust_min, airframe.thrust_max)
+            if sec.has("thrust_scale"):
+                scale = sec.vector("thrust_scale", n, gt=0.0)
+            s = np.ones(n) if scale is None else np.asarray(scale)
+            table = _read_table(sec, airframe.thrust_min / s, airframe.thrust_max / s)
+        elif sec.has("thrust_scale"):
+            raise sec.error("thrust_scale", "only for model: table (signed_square scales thrust_max and thrust_min themselves)")
         sec.finish()
-        return cls(airframe.thrust_min, airframe.thrust_max, model=model, dead_band=dead_band, table=table, signs=signs)
+        return cls(airframe.thrust_min, airframe.thrust_max, model=model, dead_band=dead_band, table=table, signs=signs, thrust_scale=scale)
 
     # -- thrust -> command (the service's output stage)
     def thrust_to_command(self, thrusts) -> np.ndarray:
@@ -123,7 +132,7 @@ class MotorMap:
             self.nonfinite_count += int(bad.sum())
             t = np.where(bad, 0.0, t)
         t = np.clip(t, self.thrust_min, self.thrust_max)
-        u = np.interp(t, self._thr, self._cmd)
+        u = np.interp(t / self._scale, self._thr, self._cmd)
         u = np.where(np.abs(u) < self.dead_band, 0.0, np.clip(u, -1.0, 1.0))
         u = np.where(bad, 0.0, u) * self.signs
         return u.tolist()
@@ -137,7 +146,7 @@ class MotorMap:
         u = np.where(np.isnan(u), 0.0, np.clip(u, -1.0, 1.0))
         u = np.where(np.abs(u) < self.dead_band, 0.0, u)
         if self.model == "table":
-            thrust = np.interp(u, self._cmd, self._thr)
+            thrust = np.interp(u, self._cmd, self._thr) * self._scale
             return np.clip(thrust, self.thrust_min, self.thrust_max)
         sq = u * np.abs(u)
         return np.where(sq >= 0.0, self.thrust_max * sq, -self.thrust_min * sq)

@@ -142,6 +142,7 @@ def run(args) -> int:
                 pass
         pacing = f"lockstep {cfg.lockstep_step:g}s/datagram" if cfg.pacing == "lockstep" else f"realtime x{cfg.speed:g}"
         print(f"{READY_PREFIX}; autopilot {cfg.autopilot}; airframe {cfg.airframe.name}; pacing {pacing}; {cfg.signing.describe()}; "
+              f"{cfg.physics.describe()}; "
               f"links {format_links(sim)}", flush=True)
         if args.duration is not None:
             loop.call_later(args.duration, sim.stop)
@@ -157,7 +158,8 @@ def run(args) -> int:
     c = s.counters
     print(
         f"hexa-offboard sim: stopped after {time.perf_counter() - started:.1f} s wall, {s.time:.1f} s simulated; "
-        f"rx {c['rx_datagrams']} tx {c['tx_datagrams']} datagrams",
+        f"rx {c['rx_datagrams']} tx {c['tx_datagrams']} datagrams"
+        + (f"; {sim.core.vehicle.crash.describe()}" if s.crash else ""),
         flush=True,
     )
     return 0

@@ -21,11 +21,12 @@ from dataclasses import dataclass, replace
 
 from hexa_offboard.airframe import Airframe, airframe_from_section, load_airframe
 from hexa_offboard.errors import ConfigError
-from hexa_offboard.schema import DocTable, Group, Key
+from hexa_offboard.schema import Computed, DocTable, Group, Key
 from hexa_offboard.signing import SIGNING_KEYS, SigningConfig, signing_from_section
 from hexa_offboard.yamlcheck import Section, load_yaml_file, short
 from sim.autopilots import DEFAULT_PROFILE, PROFILES, profile_class
 from sim.params import SIM_DEFS, read_params_file
+from sim.physics import PHYSICS, PhysicsConfig, motor_time_constant_default, physics_from_section
 
 # Telemetry streams the simulator can send, with their default rates (Hz). PX4's onboard link
 # sends about 50 Hz attitude and 30 Hz local position; the others are typical PX4 SITL figures.
@@ -182,6 +183,10 @@ def _read_signing(sec: Section, name: str, values: dict, ctx: dict) -> SigningCo
     return signing_from_section(sec.section(name, {}), ctx["base_dir"])
 
 
+def _read_physics(sec: Section, name: str, values: dict, ctx: dict) -> PhysicsConfig:
+    return physics_from_section(sec.section(name, {}), ctx["airframe"])
+
+
 def _read_direction(sec: Section, name: str, values: dict, ctx: dict):
     return DIRECTION.read(sec.section(name, {}))
 
@@ -279,7 +284,9 @@ SIMULATOR = Group("SimConfig", "simulator", (
     Key.integer("system_id", 1, ge=1, le=255, doc="MAVLink identity (PX4's)"),
     Key.integer("component_id", 1, ge=1, le=255, doc="MAVLink identity (PX4's)"),
     Key.number("physics_rate", 1000.0, ge=1000.0, le=20000.0, doc="Hz, rigid-body integration"),
-    Key.number("motor_time_constant", 0.02, ge=0.0, le=1.0, doc="s, first-order lag from command to thrust (0: none)"),
+    Key.custom("physics", _read_physics, PhysicsConfig.ideal(), items=PHYSICS, shown_default="", shown_type="section", doc=PHYSICS.doc),
+    Key.number("motor_time_constant", Computed(lambda v: motor_time_constant_default(v["physics"]), "the airframe's hardware.motor.time_constant, else 0.02"),
+               ge=0.0, le=1.0, doc="s, first-order lag of the rotor speed from its command (0: none)"),
     Key.number("ground_friction", 0.6, ge=0.0, le=5.0, doc="Coulomb coefficient of the ground contact"),
     Key.string("pacing.mode", "realtime", choices=PACING_MODES, field="pacing", doc="`realtime` or `lockstep` (below)"),
     Key.number("pacing.speed", 1.0, gt=0.0, le=1000.0, field="speed", doc="realtime: simulated seconds per wall second (also parameter SIM_SPEED)"),

@@ -50,9 +50,13 @@ def test_values_follow_the_airframe_and_the_conventions(dep):
         np.testing.assert_allclose([v[f"CA_ROTOR{i}_{k}"][0] for k in ("AX", "AY", "AZ")], rot.axis, atol=1e-8)
         np.testing.assert_allclose([v[f"CA_ROTOR{i}_{k}"][0] for k in ("PX", "PY", "PZ")], rot.position, atol=1e-8)
     assert v["CA_R_REV"] == (63, 6)  # six reversible motors
-    assert v["COM_OF_LOSS_T"] == (0.5, 9) and v["COM_OBL_RC_ACT"] == (4, 6) and v["THR_MDL_FAC"] == (1.0, 9)
+    assert v["COM_OF_LOSS_T"] == (0.5, 9) and v["COM_OBL_RC_ACT"] == (4, 6)
+    # the A2807 table is nearly linear in the command: PX4's curve fitted close to its linear end
+    assert v["THR_MDL_FAC"][1] == 9 and 0.0 <= v["THR_MDL_FAC"][0] < 0.15
     assert v["MAV_TYPE"] == (13, 6) and v["MAV_1_MODE"] == (2, 6)
-    assert v["MPC_THR_HOVER"][0] == pytest.approx(af.mass * 9.81 * 0.0196418, rel=1e-3)
+    # PX4's z scale is 0.0196418 per newton of CA_ROTORn_CT = 12 N for this geometry, so it goes as 1 / CT
+    ct = af.rotors[0].thrust_max
+    assert v["MPC_THR_HOVER"][0] == pytest.approx(af.mass * 9.81 * 0.0196418 * 12.0 / ct, rel=1e-3)
     # one comment line above every value, in both formats
     lines = files["px4.params"].splitlines()
     for k, line in enumerate(lines):
@@ -72,7 +76,7 @@ def test_both_formats_read_back_to_the_same_values(dep, tmp_path):
 
 def test_warnings_where_the_airframe_cannot_be_expressed(dep):
     af = dep.airframe
-    rotors = tuple(dataclasses.replace(r, thrust_min=-6.0) for r in af.rotors) * 3  # 18 rotors, half reverse thrust
+    rotors = tuple(dataclasses.replace(r, thrust_min=-6.0, thrust_max=12.0) for r in af.rotors) * 3  # 18 rotors, half reverse thrust
     big = Airframe("big", af.mass, af.inertia, rotors, motor_config={"model": "signed_square"})
     warnings = []
     params = fc_px4.airframe_parameters(big, warnings)
@@ -132,7 +136,8 @@ def test_sim_command_line_picks_the_profile_and_the_file(dep, tmp_path):
 def test_a_measured_thrust_table_gets_a_fitted_thr_mdl_fac():
     af = load_airframe(AIRFRAME)
     table = [[-1.0, -12.0], [0.0, 0.0], [0.5, 4.5], [1.0, 12.0]]  # between linear and square
-    af = dataclasses.replace(af, motor_config={"model": "table", "table": table})
+    rotors = tuple(dataclasses.replace(r, thrust_min=-12.0, thrust_max=12.0) for r in af.rotors)
+    af = dataclasses.replace(af, rotors=rotors, motor_config={"model": "table", "table": table})
     warnings = []
     f = fc_px4.airframe_parameters(af, warnings)["THR_MDL_FAC"]
     assert 0.0 < f < 1.0 and any("least-squares fit" in w for w in warnings)

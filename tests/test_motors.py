@@ -24,7 +24,24 @@ def with_motor(af, motor):
 
 @pytest.fixture(scope="module")
 def real():
-    return load_airframe(REAL)
+    """The realistic airframe with a symmetric +-12 N signed-square map (the file has a measured
+    table, tested in test_realistic_airframe_map_is_the_published_table): round numbers."""
+    af = load_airframe(REAL)
+    rotors = tuple(dataclasses.replace(r, thrust_min=-12.0, thrust_max=12.0) for r in af.rotors)
+    return dataclasses.replace(af, rotors=rotors, motor_config={"model": "signed_square", "dead_band": 0.05})
+
+
+def test_realistic_airframe_map_is_the_published_table():
+    # Flashhobby A2807 1800KV + Gemfan 7040 on 4S: grams at 40..100 % throttle (the YAML's source).
+    af = load_airframe(REAL)
+    mm = MotorMap.from_airframe(af)
+    grams = [646, 793, 931, 1072, 1280, 1519, 1614]
+    u = [0.4, 0.5, 0.6, 0.7, 0.8, 0.9, 1.0]
+    np.testing.assert_allclose(mm.command_to_thrust(u[:6]), np.array(grams[:6]) * 9.80665e-3, atol=0.006)
+    assert af.thrust_max[0] == pytest.approx(1.614 * 9.80665, abs=0.01)
+    # Reverse: 0.6 of forward at the same |command| (assumed, see the YAML).
+    np.testing.assert_allclose(-mm.command_to_thrust([-x for x in u[:6]]), 0.6 * mm.command_to_thrust(u[:6]), atol=0.01)
+    assert af.thrust_min[0] == pytest.approx(-0.6 * af.thrust_max[0], abs=0.01)
 
 
 def test_signed_square_values_and_round_trip(real):
@@ -110,6 +127,21 @@ def test_table_model(real):
     assert np.all(np.diff(u) >= 0) and u[0] == -1.0 and u[-1] == mm.thrust_to_command([12.0] * 6)[0] < 1.0
 
 
+def test_table_thrust_scale_per_rotor(real):
+    """A built vehicle whose rotors differ from the table (a campaign's truth): rotor i gives
+    thrust_scale[i] x the table at every command, within its own (scaled) limits."""
+    scale = [1.1, 0.9, 1.0, 1.05, 0.95, 1.0]
+    rotors = tuple(dataclasses.replace(r, thrust_min=-9.0 * s, thrust_max=12.0 * s) for r, s in zip(real.rotors, scale))
+    af = dataclasses.replace(real, rotors=rotors, motor_config={"model": "table", "table": TABLE, "thrust_scale": scale})
+    mm = MotorMap.from_airframe(af)
+    np.testing.assert_allclose(mm.command_to_thrust([0.5] * 6), 2.9 * np.array(scale))
+    np.testing.assert_allclose(mm.command_to_thrust([1.0] * 6), 12.0 * np.array(scale))  # the scaled limit
+    row = np.array([5.0, -3.0, 1.0, 11.0, -7.0, 0.5])
+    np.testing.assert_allclose(mm.command_to_thrust(mm.thrust_to_command(row)), row, atol=1e-12)
+    with pytest.raises(ConfigError, match="only for model: table"):
+        MotorMap.from_airframe(with_motor(real, {"model": "signed_square", "thrust_scale": scale}))
+
+
 @pytest.mark.parametrize(
     "motor, key, text",
     [
@@ -160,7 +192,7 @@ def test_property_any_thrust_or_command_is_safe(values):
     u = _MAP.thrust_to_command(values)
     assert np.all(np.isfinite(u)) and np.all(np.abs(u) <= 1.0)
     t = _MAP.command_to_thrust(values)
-    assert np.all(np.isfinite(t)) and np.all(t >= -12.0) and np.all(t <= 12.0)
+    assert np.all(np.isfinite(t)) and np.all(t >= _MAP.thrust_min) and np.all(t <= _MAP.thrust_max)
 
 
 _G = np.array([0.0, 0.0, 9.81])

@@ -275,7 +275,15 @@ def _fly_then_stop(c, side=0.0):
 
 
 def test_return_climbs_flies_home_descends_and_lands():
-    c = CoreClient(autopilot="px4-1.14", params={"COM_OBL_RC_ACT": 3, "RTL_RETURN_ALT": 4.0, "RTL_DESCEND_ALT": 2.0, "MPC_XY_CRUISE": 3.0})
+    # NAV_ACC_RAD 0.5: with the rotor and body drag the vehicle stops drifting 1.9-2.1 m from home,
+    # inside PX4's default 2 m acceptance radius, which would skip the 'return' phase.
+    # MC_YAWRATE_K 0.5: with PX4's default yaw-rate gains this airframe's yaw loop oscillates in
+    # Return's descent (yaw rate up to 5.4 rad/s, touch-down at 1.9 m/s): its yaw comes from the
+    # tilted thrust, so PX4's normalised yaw torque is a large physical one, and the rotors'
+    # 50 ms lag and spin-up reaction torque (near zero thrust they dominate) take the phase margin.
+    # With rotor_inertia off it lands at 0.69 m/s; halving the gain gives the same (docs/simulator.md).
+    c = CoreClient(autopilot="px4-1.14", params={"COM_OBL_RC_ACT": 3, "RTL_RETURN_ALT": 4.0, "RTL_DESCEND_ALT": 2.0, "MPC_XY_CRUISE": 3.0,
+                                                 "NAV_ACC_RAD": 0.5, "MC_YAWRATE_K": 0.5})
     _fly_then_stop(c, side=0.04)
     away, _, _ = truth(c.core)
     assert away[0] > 0.3  # and still moving north when the stream stops

@@ -145,32 +145,54 @@ def _sim(**keys):
     return SimulatorThread(loopback_config(None, lockstep_step=STEP, **keys))
 
 
-def test_the_mission_on_attitude_thrust_tracks_like_the_per_motor_flight(tmp_path):
-    """The same short paper mission: per-motor #139 on px4-1.13, attitude + 3-D thrust on px4-1.14."""
-    results = {}
-    # PX4's attitude loop lags the paper's tumbling reference (below): judged at 90 deg, not 30
-    verdict = {"max_attitude_error_deg": 90.0}
+def _mission_pair(tmp_path, mission, verdict=None):
+    """The mission flown per-motor (#139 on px4-1.13) and as attitude + 3-D thrust (px4-1.14):
+    {name: (exit code, verdict, metrics, truth)}."""
+    out = {}
     for name, fc, control in (("motors", "px4-1.13", {}), ("attitude_thrust", "px4-1.14", ATTITUDE_THRUST)):
         (tmp_path / name).mkdir()
         with _sim(autopilot=fc, params=LAND_ON_LOSS if fc == "px4-1.14" else {}) as sim:
             port = sim.addresses["companion"][1]
-            data = deployment_dict(f"udpout:127.0.0.1:{port}", mission=SHORT_PAPER, control=control, verdict=verdict)
+            data = deployment_dict(f"udpout:127.0.0.1:{port}", mission=mission, control=control, **({"verdict": verdict} if verdict else {}))
             service, code, _ = fly(tmp_path / name, data)
             truth = sim.snapshot()
-        assert code == 0 and service.machine.mode == Mode.DONE, (name, service.machine.reason, service.summary_data["verdict"])
-        results[name + "_verdict"] = service.summary_data["verdict"]
-        assert truth.landed and not truth.armed
-        results[name] = flight_metrics(flight_log_of(service))
-    m, a = results["motors"], results["attitude_thrust"]
+        assert service.machine.mode == Mode.DONE, (name, service.machine.reason)
+        out[name] = (code, service.summary_data["verdict"], flight_metrics(flight_log_of(service)), truth)
+    return out
+
+
+def test_the_mission_on_attitude_thrust_tracks_like_the_per_motor_flight(tmp_path):
+    """The paper's path with a tenth of its tumbling (attitude_scale 0.1, up to 18 deg of attitude
+    reference): both outputs track it within the default verdict."""
+    gentle = {**SHORT_PAPER, "trajectory": {**SHORT_PAPER["trajectory"], "attitude_scale": 0.1}}
+    r = _mission_pair(tmp_path, gentle)
+    for name, (code, verdict, _, truth) in r.items():
+        assert code == 0 and verdict["ok"] and truth.landed and not truth.armed and truth.crash is None, (name, verdict)
+    m, a = r["motors"][2], r["attitude_thrust"][2]
     assert a["tracked_ticks"] > 3.0 / STEP and a["saturated_fraction"] == 0.0
+    # measured 1.2 cm RMS (4.4 cm max) on attitude_thrust
     assert a["position_rms_m"] < 1.5 * max(m["position_rms_m"], 0.01) and a["position_rms_m"] < 0.05
     # PX4 tracks the attitude with its P law alone (the attitude branch of SET_ATTITUDE_TARGET
-    # takes no roll/pitch rate feed-forward), so the paper's tumbling reference (up to 4.9 rad/s)
-    # lags by about omega / MC_ROLL_P: tens of degrees where the per-motor flight has a fraction
-    # of one (measured 26 vs 0.3 deg RMS). The position is the service's and stays as good.
-    assert m["attitude_rms_deg"] < 1.0 and a["attitude_rms_deg"] < 40.0
-    # with the default verdict (30 deg) the attitude_thrust flight would be judged not ok
-    assert results["motors_verdict"]["max_attitude_error_deg"] < 5.0 < 30.0 < results["attitude_thrust_verdict"]["max_attitude_error_deg"]
+    # takes no roll/pitch rate feed-forward), so even this reference lags by about omega / MC_ROLL_P:
+    # measured 4.7 deg RMS where the per-motor flight has a fraction of one
+    assert m["attitude_rms_deg"] < 1.0 and a["attitude_rms_deg"] < 10.0
+
+
+def test_the_paper_tumbling_on_attitude_thrust_is_not_ok_with_weak_reverse_thrust(tmp_path):
+    """The paper's whole tumbling reference (up to 4.9 rad/s). Per-motor, the service's allocator
+    knows the A2807's reverse thrust is 0.6 of its forward (config/airframes/tilted_hex_1p5kg.yaml)
+    and flies it. PX4's allocator has no such parameter (CA_ROTORn_CT is one figure for both
+    directions): every reversing rotor gives 0.6 of what it allocated, and with its attitude
+    lagging the reference by tens of degrees the flight saturates and drifts: measured 1.88 m of
+    position error, 24 % of ticks saturated, 55 deg of attitude error, judged not ok (with the
+    old symmetric +-12 N rotors it tracked to < 5 cm; with a symmetric table of this motor to 12 cm)."""
+    r = _mission_pair(tmp_path, SHORT_PAPER, verdict={"max_attitude_error_deg": 90.0})
+    code, verdict, m, truth = r["motors"]
+    # (~2 deg RMS: the rotors' aerodynamic damping the service does not model, as in test_sitl.py)
+    assert code == 0 and verdict["ok"] and m["attitude_rms_deg"] < 2.5 and m["position_rms_m"] < 0.05, verdict
+    code, verdict, a, truth = r["attitude_thrust"]
+    assert code != 0 and not verdict["ok"] and any("position error" in why for why in verdict["reasons"]), verdict
+    assert a["saturated_fraction"] > 0.05 and a["attitude_rms_deg"] > 10.0
 
 
 def test_a_lateral_step_of_the_reference_moves_the_vehicle_sideways_without_tilting_it(tmp_path):

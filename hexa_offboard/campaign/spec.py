@@ -631,10 +631,13 @@ def build_sample(spec: CampaignSpec, index: int) -> dict:
 def truth_airframe(af, mass_scale: float, inertia_scale: float, com_offset, rotor_scale) -> dict:
     """The simulator's airframe: the nominal one with the sampled truth, as a rotor list (body
     FRD). A centre of mass offset c moves every rotor by -c relative to it; a thrust factor s
-    scales a rotor's thrust at every command (signed-square model: lambda_max -> s lambda_max)."""
+    scales a rotor's thrust at every command (signed-square model: lambda_max -> s lambda_max; a
+    measured table: motor.thrust_scale). The airframe's `hardware:` (the simulator's physics)
+    comes along as it is."""
     motor = copy.deepcopy(af.motor_config) if af.motor_config is not None else None
-    if motor is not None and motor.get("model", "signed_square") != "signed_square" and any(s != 1.0 for s in rotor_scale):
-        raise ConfigError("thrust scaling needs the signed_square motor model (a measured table is in newtons)", source=af.source, key="motor.model")
+    if motor is not None and motor.get("model", "signed_square") == "table":
+        base = motor.get("thrust_scale", [1.0] * len(rotor_scale))
+        motor["thrust_scale"] = [float(b * s) for b, s in zip(base, rotor_scale)]
     c = np.asarray(com_offset, dtype=float)
     rotors = []
     for r, s in zip(af.rotors, rotor_scale):
@@ -648,6 +651,8 @@ def truth_airframe(af, mass_scale: float, inertia_scale: float, com_offset, roto
     out = {"name": f"{af.name} (sampled truth)", "mass": float(af.mass * mass_scale), "inertia": (np.asarray(af.inertia) * inertia_scale).tolist(), "rotors": rotors}
     if motor is not None:
         out["motor"] = motor
+    if getattr(af, "hardware_config", None) is not None:
+        out["hardware"] = copy.deepcopy(af.hardware_config)
     return out
 
 

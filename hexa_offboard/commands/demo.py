@@ -27,11 +27,13 @@ Then it prints a summary: tracking errors measured after the take-off (RMS and m
 commands sent, the control rate, tick lateness and state age (median, p99), the fraction of ticks
 with a rotor at its thrust limit, and where the log and the plots are (plots need the `plot`
 extra). --json prints {"ok", "interrupted", "final_mode", "reason", "verdict" (the limits the flight
-broke, in words: docs/service.md `verdict`), "touchdown_speed_m_s", "position_rms_m",
+broke, in words: docs/service.md `verdict`), "crash", "touchdown_speed_m_s", "position_rms_m",
 "attitude_rms_deg", "max_position_error_m", "commands_sent", "control_rate_hz",
 "tick_lateness_p50_us", "tick_lateness_p99_us", "state_age_p50_us", "saturated_fraction", "log"}
 instead (the live status goes to stderr). "ok" is true only for a mission flown, landed and within
-every verdict limit.
+every verdict limit, and never after a crash. "crash" is the simulator's account of one
+(simulator.physics.crash_limits: docs/simulator.md "Physics"), or null: the service cannot know
+that the vehicle broke, its verdict may be clean.
 
 --duration S sets how long the trajectory is flown (default: the YAML's
 mission.trajectory.duration_s, 16 s; take-off and landing add about 15 s). --lockstep runs both
@@ -154,7 +156,10 @@ def run(args) -> int:
             if child is not None:
                 child.stop()
         signal.signal(signal.SIGINT, previous)
-    return _report(args, code, run_dir, say, folder, interrupted=ctrl_c.count > 0)
+    # The simulator's closing line says whether the vehicle crashed (the service cannot know).
+    line = sim.wait_line(lambda text: "crashed at" in text, 5.0) if sim is not None else None  # None at its end of output
+    crash = line.split("; ")[-1] if line else None
+    return _report(args, code, run_dir, say, folder, interrupted=ctrl_c.count > 0, crash=crash)
 
 
 class _CtrlC:
@@ -242,7 +247,7 @@ def _follow(service, say, live, tty, timeout, run_dir=None, ctrl_c=None):
     return service.popen.wait(), run_dir
 
 
-def _report(args, code, run_dir, say, folder, interrupted=False) -> int:
+def _report(args, code, run_dir, say, folder, interrupted=False, crash=None) -> int:
     from hexa_offboard.flightlog import flight_metrics, read_flight_log
 
     summary = {}
@@ -258,13 +263,14 @@ def _report(args, code, run_dir, say, folder, interrupted=False) -> int:
     if log_path and os.path.exists(log_path):
         metrics = flight_metrics(read_flight_log(log_path))
     verdict = summary.get("verdict") or {}
-    ok = code == 0 and summary.get("final_mode") == "DONE" and bool(summary.get("ok")) and not interrupted
+    ok = code == 0 and summary.get("final_mode") == "DONE" and bool(summary.get("ok")) and not interrupted and crash is None
     result = {
         "ok": ok,
         "interrupted": interrupted,
         "final_mode": summary.get("final_mode"),
         "reason": summary.get("reason"),
         "verdict": verdict.get("reasons", []),
+        "crash": crash,
         "touchdown_speed_m_s": verdict.get("touchdown_speed_m_s"),
         "position_rms_m": metrics.get("position_rms_m"),
         "attitude_rms_deg": metrics.get("attitude_rms_deg"),
@@ -306,6 +312,8 @@ def _print_summary(r, summary, metrics, plots, folder, say):
         outcome = "landed, but the flight was not ok: " + "; ".join(r["verdict"])
     if r["interrupted"]:
         outcome = f"interrupted by Ctrl-C; the service ended in {summary.get('final_mode', 'no summary')}: {summary.get('reason', '')}"
+    if r["crash"]:
+        outcome = f"the vehicle CRASHED ({r['crash']}); the service saw {summary.get('final_mode', 'no summary')}"
     say(f"hexa-offboard demo: {outcome}")
     say(
         f"  tracking after take-off: position RMS {_fmt(r['position_rms_m'], 100, 1)} cm (max {_fmt(r['max_position_error_m'], 100, 1)} cm), "
