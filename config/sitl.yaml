@@ -36,17 +36,9 @@ simulator:
       send_to: 127.0.0.1:14540  # the service: udpin:127.0.0.1:14540
     gcs:
       bind: 127.0.0.1:18570
-      send_to: 127.0.0.1:14550  # QGroundControl / MAVProxy
-      streams: {ATTITUDE_QUATERNION: 10, LOCAL_POSITION_NED: 5, ODOMETRY: 0, HIGHRES_IMU: 0}
-  streams:                      # Hz on every link unless the link says otherwise; 0 = off
-    HEARTBEAT: 1
-    SYS_STATUS: 1
-    EXTENDED_SYS_STATE: 1
-    ATTITUDE_QUATERNION: 50
-    LOCAL_POSITION_NED: 30
-    ODOMETRY: 30
-    HIGHRES_IMU: 50
-    ACTUATOR_OUTPUT_STATUS: 10
+      send_to: 127.0.0.1:14550  # QGroundControl / MAVProxy / MAVSDK: PX4's ground-station rates
+  # streams: the profile's (PX4's per link: docs/simulator.md "Streams"); e.g. {ATTITUDE: 0, ODOMETRY: 50}
+  home: {lat_deg: 47.397742, lon_deg: 8.545594, alt_m: 488.0}   # the local origin on Earth (PX4 SITL's)
   params:                       # initial values of the parameters served over MAVLink
     COM_OF_LOSS_T: 1.0          # s without setpoints before the offboard-loss failsafe (what
                                 # follows: COM_OBL_ACT on px4-1.13, COM_OBL_RC_ACT on px4-1.14)

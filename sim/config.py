@@ -28,8 +28,10 @@ from sim.autopilots import DEFAULT_PROFILE, PROFILES, profile_class
 from sim.params import SIM_DEFS, read_params_file
 from sim.physics import PHYSICS, PhysicsConfig, motor_time_constant_default, physics_from_section
 
-# Telemetry streams the simulator can send, with their default rates (Hz). PX4's onboard link
-# sends about 50 Hz attitude and 30 Hz local position; the others are typical PX4 SITL figures.
+# Telemetry streams the simulator can send, with its own default rates (Hz): what a profile that
+# does not say otherwise sends (AutopilotProfile.stream_set); the PX4 profiles send PX4's sets
+# (px4_common.PX4_STREAMS). The streams after ACTUATOR_OUTPUT_STATUS are off unless a profile or
+# the configuration turns them on.
 STREAM_DEFAULTS_HZ = {
     "HEARTBEAT": 1.0,
     "SYS_STATUS": 1.0,
@@ -39,7 +41,17 @@ STREAM_DEFAULTS_HZ = {
     "ODOMETRY": 30.0,
     "HIGHRES_IMU": 50.0,
     "ACTUATOR_OUTPUT_STATUS": 10.0,
+    "ATTITUDE": 0.0,
+    "GLOBAL_POSITION_INT": 0.0,
+    "GPS_RAW_INT": 0.0,
+    "HOME_POSITION": 0.0,
+    "VFR_HUD": 0.0,
+    "ALTITUDE": 0.0,
+    "BATTERY_STATUS": 0.0,
+    "TIMESYNC": 0.0,
 }
+GCS_GENERIC_HZ = {"ATTITUDE_QUATERNION": 10.0, "LOCAL_POSITION_NED": 5.0, "ODOMETRY": 0.0, "HIGHRES_IMU": 0.0, "ACTUATOR_OUTPUT_STATUS": 2.0}
+LINK_KINDS = ("onboard", "normal")  # PX4's MAV_x_MODE names: a companion's link, a ground station's
 
 PACING_MODES = ("realtime", "lockstep")
 EVENT_TYPES = ("impulse", "wrench", "rotor_failure", "wind")
@@ -78,17 +90,19 @@ class Event:
 # ------------------------------------------------------------------------------ loading
 
 
-def default_links() -> tuple:
+def default_links(autopilot: str = DEFAULT_PROFILE) -> tuple:
     """PX4 SITL's: the onboard link binds 14580 and sends to 14540, the GCS link 18570 -> 14550."""
     return (
-        LinkConfig("companion", ("127.0.0.1", 14580), ("127.0.0.1", 14540), dict(STREAM_DEFAULTS_HZ)),
-        LinkConfig("gcs", ("127.0.0.1", 18570), ("127.0.0.1", 14550), _gcs_streams()),
+        LinkConfig("companion", ("127.0.0.1", 14580), ("127.0.0.1", 14540), stream_defaults(autopilot)),
+        LinkConfig("gcs", ("127.0.0.1", 18570), ("127.0.0.1", 14550), stream_defaults(autopilot, "normal")),
     )
 
 
-def _gcs_streams() -> dict:
+def generic_streams(kind: str) -> dict:
+    """The simulator's own stream set for a link kind (a profile's starting point)."""
     rates = dict(STREAM_DEFAULTS_HZ)
-    rates.update(ATTITUDE_QUATERNION=10.0, LOCAL_POSITION_NED=5.0, ODOMETRY=0.0, HIGHRES_IMU=0.0, ACTUATOR_OUTPUT_STATUS=2.0)
+    if kind == "normal":
+        rates.update(GCS_GENERIC_HZ)
     return rates
 
 
@@ -119,10 +133,10 @@ def _read_airframe(sec: Section, base_dir: str) -> Airframe:
     raise sec.error("airframe", "expected a path to an airframe YAML or an airframe mapping")
 
 
-def stream_defaults(autopilot: str) -> dict:
-    """The simulator's default rates with the profile's own (its firmware's onboard-link defaults)."""
-    rates = dict(STREAM_DEFAULTS_HZ)
-    rates.update(profile_class(autopilot).STREAMS_HZ)
+def stream_defaults(autopilot: str, kind: str = "onboard") -> dict:
+    """Every stream's default rate on a link of `kind`, as the profile's firmware sets it."""
+    rates = {name: 0.0 for name in STREAM_DEFAULTS_HZ}
+    rates.update(profile_class(autopilot).stream_set(kind))
     return rates
 
 
@@ -131,7 +145,8 @@ def _read_streams(sec: Section, name: str, values: dict, ctx: dict) -> dict:
 
 
 def _read_links_key(sec: Section, name: str, values: dict, ctx: dict) -> tuple:
-    return _read_links(sec, values["streams"], stream_defaults(values["autopilot"]))
+    ap = values["autopilot"]
+    return _read_links(sec, values["streams"], stream_defaults(ap), stream_defaults(ap, "normal"))
 
 
 def _read_params(sec: Section, name: str, values: dict, ctx: dict) -> dict:
@@ -205,11 +220,12 @@ def _read_rates(sec: Section, rates: dict) -> dict:
     return rates
 
 
-def _read_links(sec: Section, default_rates: dict, base: dict = STREAM_DEFAULTS_HZ) -> tuple:
-    """`default_rates`: the `streams` section over `base`, the defaults it started from."""
+def _read_links(sec: Section, default_rates: dict, base: dict, normal: dict) -> tuple:
+    """`default_rates`: the `streams` section over `base`, the onboard defaults it started from;
+    `normal`: the profile's rates for a ground station's link (the one named `gcs`)."""
     if not sec.has("links"):
         links = default_links()
-        return tuple(replace(l, streams_hz=_merge_gcs(l.name, default_rates, base)) for l in links)
+        return tuple(replace(l, streams_hz=_merge_gcs(l.name, default_rates, base, normal)) for l in links)
     value = sec.raw("links")
     if not isinstance(value, dict) or not value:
         raise sec.error("links", "expected a mapping of link name -> {bind, send_to, streams}")
@@ -220,7 +236,7 @@ def _read_links(sec: Section, default_rates: dict, base: dict = STREAM_DEFAULTS_
         bind = parse_address(ls, "bind", ls.string("bind", "127.0.0.1:0"))
         send_to = ls.raw("send_to", None)
         send_to = None if send_to is None else parse_address(ls, "send_to", ls.string("send_to"), allow_zero=False)
-        rates = _read_rates(ls.section("streams", {}), _merge_gcs(str(name), default_rates, base))
+        rates = _read_rates(ls.section("streams", {}), _merge_gcs(str(name), default_rates, base, normal))
         ls.finish()
         if bind[1] != 0 and bind in bound:
             raise ls.error("bind", f"{bind[0]}:{bind[1]} is used by another link")
@@ -229,11 +245,11 @@ def _read_links(sec: Section, default_rates: dict, base: dict = STREAM_DEFAULTS_
     return tuple(links)
 
 
-def _merge_gcs(name: str, default_rates: dict, base: dict = STREAM_DEFAULTS_HZ) -> dict:
-    # A link named 'gcs' starts from the lighter GCS rates unless the file sets defaults itself.
+def _merge_gcs(name: str, default_rates: dict, base: dict, normal: dict) -> dict:
+    # A link named 'gcs' starts from the profile's ground-station rates unless the file sets defaults itself.
     if name != "gcs":
         return dict(default_rates)
-    rates = _gcs_streams()
+    rates = dict(normal)
     for k, v in default_rates.items():
         if v != base[k]:
             rates[k] = v
@@ -271,6 +287,13 @@ NOISE = Group("SensorNoise", "noise", tuple(
 ))
 SensorNoise = NOISE.record
 
+HOME = Group("HomeConfig", "home", (
+    Key.number("lat_deg", 47.397742, ge=-90.0, le=90.0, doc="WGS-84 latitude of the local NED origin (PX4 SITL's default home)"),
+    Key.number("lon_deg", 8.545594, ge=-180.0, le=180.0, doc="longitude"),
+    Key.number("alt_m", 488.0, ge=-500.0, le=10000.0, doc="m above mean sea level of the ground at the origin"),
+), doc="where the vehicle is on Earth: GLOBAL_POSITION_INT, GPS_RAW_INT, HOME_POSITION, ALTITUDE, VFR_HUD")
+HomeConfig = HOME.record
+
 FAULTS = Group("FaultConfig", "faults", (
     Key.integer("seed", 1, ge=0, doc="seed of every random process (loss, jitter, noise)"),
     Key.custom("rx", _read_direction, DirectionFaults(), items=DIRECTION, shown_default="none", shown_type="section", doc="datagrams towards the simulator"),
@@ -299,6 +322,7 @@ SIMULATOR = Group("SimConfig", "simulator", (
     Key.custom("params", _read_params, {}, shown_default="", shown_type="section", doc="`NAME: value` initial parameter values of the profile (table below)"),
     Key.boolean("airframe_params", True, doc="start with the airframe's CA_* / THR_MDL_FAC / MPC_THR_HOVER / MAV_TYPE as fc-setup writes them (false: PX4's defaults, no rotors)"),
     Key.boolean("global_position", True, doc="the autopilot has a global position (GPS): Hold and Return can run (false: an indoor vehicle)"),
+    HOME,
     Key.boolean("px4_lockstep_scheduler", False, field="lockstep_scheduler", doc="px4-1.13 built with PX4's lockstep scheduler (SITL): #139 is dropped"),
     FAULTS,
     Key.custom("events", _read_events, (), shown_default="[]", shown_type="list", doc="scripted events (below)"),
@@ -321,7 +345,7 @@ class SimConfig(SIMULATOR.record):
         return replace(self, **changes)
 
 
-for _group in (DIRECTION, NOISE, FAULTS, SIMULATOR):
+for _group in (DIRECTION, NOISE, HOME, FAULTS, SIMULATOR):
     _group.record.__module__ = __name__
 
 DOC_TABLE = DocTable(

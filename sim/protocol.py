@@ -78,9 +78,11 @@ def _answer(core, link, msg, params: list) -> None:
 
 
 def _cmd_arm(core, link, p, replies) -> int:
-    if not (math.isfinite(p[0]) and math.isfinite(p[1])):
+    # MAVSDK sends NaN in the parameters it does not use (param2: no force); PX4 compares param2
+    # with the force magic, which NaN is not
+    if not math.isfinite(p[0]):
         return R.MAV_RESULT_DENIED
-    return core.autopilot.command_arm(core.time, p[0], p[1])
+    return core.autopilot.command_arm(core.time, p[0], p[1] if math.isfinite(p[1]) else 0.0)
 
 
 def _cmd_set_mode(core, link, p, replies) -> int:
@@ -176,6 +178,33 @@ def _timesync(core, link, msg) -> None:
         core.send(link.name, link.encoder.timesync_encode(max(1, int(core.time * 1e9)), msg.ts1))
 
 
+# MAVLink FTP (FILE_TRANSFER_PROTOCOL's payload: seq u16, session, opcode, size, req_opcode,
+# burst_complete, padding, offset u32, data): the simulator has no files. PX4 with FTP on answers
+# an open of a missing file with NAK kErrFailErrno + errno (mavlink_ftp.cpp _workOpen), with FTP
+# off nothing at all (mavlink_receiver.cpp: `if (_mavlink->ftp_enabled())`), which leaves a client
+# waiting for its timeout; here every request gets that NAK at once, Terminate/Reset an ACK.
+FTP_ACK, FTP_NAK, FTP_TERMINATE, FTP_RESET, FTP_OPEN_RO = 128, 129, 1, 2, 4
+FTP_ERR_FAIL_ERRNO, ENOENT = 2, 2
+
+
+def _ftp(core, link, msg) -> None:
+    if msg.target_network not in (0,):
+        core.counters.rx_foreign += 1
+        return
+    req = bytes(msg.payload)
+    if len(req) < 12:
+        core.counters.rx_rejected += 1
+        return
+    seq, session, opcode = int.from_bytes(req[0:2], "little"), req[2], req[3]
+    if opcode in (FTP_TERMINATE, FTP_RESET):
+        reply_op, data = FTP_ACK, b""
+    else:
+        reply_op, data = FTP_NAK, bytes([FTP_ERR_FAIL_ERRNO, ENOENT])
+    payload = ((seq + 1) & 0xFFFF).to_bytes(2, "little") + bytes([session, reply_op, len(data), opcode, 0, 0]) + req[8:12] + data
+    payload = list(payload + bytes(251 - len(payload)))
+    core.send(link.name, link.encoder.file_transfer_protocol_encode(0, msg.get_srcSystem(), msg.get_srcComponent(), payload))
+
+
 def _param_value(core, link, name: str):
     p = core.params
     return link.encoder.param_value_encode(
@@ -232,4 +261,5 @@ _HANDLERS = {
     "PARAM_REQUEST_LIST": _param_request_list,
     "PARAM_REQUEST_READ": _param_request_read,
     "PARAM_SET": _param_set,
+    "FILE_TRANSFER_PROTOCOL": _ftp,
 }

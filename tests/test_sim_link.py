@@ -46,6 +46,8 @@ def test_streams_arrive_at_their_configured_rates(link):
     run_for(client, 4.0)
     rates = handle.simulator.config.link("companion").streams_hz
     counts = {k: len(client.of(k)) for k in rates}
+    # TIMESYNC: the stream is our requests (tc1 0); the answers to the client's requests are not
+    counts["TIMESYNC"] = sum(1 for m in client.of("TIMESYNC") if m.tc1 == 0)
     for name, hz in rates.items():
         assert counts[name] == pytest.approx(hz * 4.0, rel=0.1, abs=1.5), name
     # Stamps advance with simulated time: 50 Hz attitude is 20 ms apart.
@@ -73,7 +75,7 @@ def test_set_message_interval_changes_a_rate_at_run_time(link):
     iv = client.wait_for("MESSAGE_INTERVAL", tick=client.tick, since=client.mark)
     assert ack.result == mav.MAV_RESULT_ACCEPTED and iv.interval_us == 20000
     # A message the simulator does not produce cannot be streamed.
-    ack = command(client, mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_GPS_RAW_INT, 100000)
+    ack = command(client, mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_WIND_COV, 100000)
     assert ack.result == mav.MAV_RESULT_DENIED
 
 
@@ -87,7 +89,7 @@ def test_autopilot_version_on_request_message_and_legacy_request(link):
     ack = command(client, mav.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1)
     assert ack.result == mav.MAV_RESULT_ACCEPTED
     assert client.wait_for("AUTOPILOT_VERSION", tick=client.tick, since=client.mark).uid == v.uid
-    ack = command(client, mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_GPS_RAW_INT)
+    ack = command(client, mav.MAV_CMD_REQUEST_MESSAGE, mav.MAVLINK_MSG_ID_WIND_COV)
     assert ack.result == mav.MAV_RESULT_DENIED
 
 

@@ -251,7 +251,9 @@ def test_signed_simulator_handles_no_unsigned_or_wrongly_signed_message(msg, wro
     delta, replies = feed(core, pack(msg, wrong if wrong_key else None))
     assert sum(delta[k] for k in KINDS) == 0  # never reached the handlers
     assert delta["rx_bad_signature" if wrong_key else "rx_unsigned_rejected"] == 1
-    assert not [m for m in replies if m.get_type() in ("COMMAND_ACK", "PARAM_VALUE", "TIMESYNC")]
+    # an answer to a TIMESYNC has tc1 set; tc1 0 is the simulator's own TIMESYNC stream (PX4's onboard link)
+    answers = [m for m in replies if m.get_type() in ("COMMAND_ACK", "PARAM_VALUE") or (m.get_type() == "TIMESYNC" and m.tc1 != 0)]
+    assert not answers
     assert not core.autopilot.armed
     assert_sane(core)
 

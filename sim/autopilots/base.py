@@ -8,8 +8,12 @@ A profile is a class with
   `landed_state()` (EXTENDED_SYS_STATE);
 * its parameters: `PARAM_DEFS` (ParamDefs added to the simulator's own) and
   `initial_params(airframe)` (values that describe the airframe, as a configured vehicle has them);
-* `STREAMS_HZ`: its onboard link's default telemetry rates over the simulator's (a configuration's
-  `streams` still wins);
+* its telemetry: `stream_set(kind)` the default rates (Hz) of every stream the simulator can send,
+  for an `onboard` link (a companion's) and a `normal` one (a ground station's), as that firmware
+  configures its links by default (a configuration's `streams` still wins). The base class
+  gives the simulator's own set with `STREAMS_HZ` over the onboard one; `prearm_ok(now)` is
+  SYS_STATUS's PREARM_CHECK health bit (could the vehicle be armed in its current mode);
+  `CAPABILITIES` (AUTOPILOT_VERSION.capabilities, optional: sim.telemetry's by default);
 * protocol: `MESSAGE_HANDLERS` {message type: method(core, link, msg)} and `COMMANDS`
   {MAV_CMD: method(core, params) -> MAV_RESULT}; `set_mode_message(base_mode, custom_mode)`;
 * time: `step(now)` once per physics step before the vehicle moves (timers, failsafe, its own
@@ -45,6 +49,19 @@ class AutopilotProfile:
     @classmethod
     def initial_params(cls, airframe) -> dict:
         return {}
+
+    @classmethod
+    def stream_set(cls, kind: str) -> dict:
+        """{stream: Hz} for a link of `kind` ('onboard' or 'normal'); 0 = off."""
+        from sim.config import generic_streams
+
+        rates = generic_streams(kind)
+        if kind == "onboard":
+            rates.update(cls.STREAMS_HZ)
+        return rates
+
+    def prearm_ok(self, now: float) -> bool:
+        return False
 
     def param_refused(self, name: str, value: float) -> str | None:
         """Why a PARAM_SET of a valid value is refused all the same (None: it is not)."""

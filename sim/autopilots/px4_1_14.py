@@ -31,6 +31,7 @@ from sim.autopilots.px4_common import (
     LOITER,
     OFFBOARD,
     POSCTL,
+    PX4_STREAMS,
     RTL,
     STAB,
     TERMINATION,
@@ -78,6 +79,9 @@ class PX4v114(PX4Profile):
     # 1.14.0 release: (major << 24) | (minor << 16) | (patch << 8) | FIRMWARE_VERSION_TYPE_OFFICIAL
     FLIGHT_SW_VERSION = (1 << 24) | (14 << 16) | (0 << 8) | mav.FIRMWARE_VERSION_TYPE_OFFICIAL
     PARAM_DEFS = PARAMS_1_14
+    # main's tables (2026) add ATTITUDE_QUATERNION 10 Hz to the ground station's link (and GPS_RAW_INT
+    # 5 Hz); the v1.13 copy has neither; from which release on is not read: 1.14 takes main's
+    STREAMS = {"onboard": PX4_STREAMS["onboard"], "normal": {**PX4_STREAMS["normal"], "ATTITUDE_QUATERNION": 10.0, "GPS_RAW_INT": 5.0}}
     DO_SET_ACTUATOR_ACK = mav.MAV_RESULT_ACCEPTED  # Commander.cpp (UserModeIntention era): answered ACCEPTED
 
     @classmethod

@@ -48,6 +48,27 @@ MODE_NAMES = {
     TERMINATION: "TERMINATION", DESCEND: "DESCEND",
 }  # fmt: skip
 
+# mavlink_main.cpp configure_streams_to_default, the streams the simulator has (read in a copy
+# of the v1.13 era, the switch with ACTUATOR_CONTROL_TARGET0, and in main's tables of 2026):
+# MAVLINK_MODE_ONBOARD (a companion's link) and MAVLINK_MODE_NORMAL (a ground station's). PX4
+# sends GPS_RAW_INT on the onboard link at unlimited_rate, i.e. on every GPS update: GPS_HZ
+# here (unverified). HEARTBEAT is not a configured stream (PX4 sends it at 1 Hz on every link);
+# ACTUATOR_OUTPUT_STATUS is the simulator's addition (PX4 has the stream, off by default).
+GPS_HZ = 5.0
+PX4_STREAMS = {
+    "onboard": {
+        "HEARTBEAT": 1.0, "TIMESYNC": 10.0, "HIGHRES_IMU": 50.0, "LOCAL_POSITION_NED": 30.0, "ATTITUDE": 100.0,
+        "ALTITUDE": 10.0, "ODOMETRY": 30.0, "ATTITUDE_QUATERNION": 50.0, "BATTERY_STATUS": 0.5,
+        "EXTENDED_SYS_STATE": 5.0, "GLOBAL_POSITION_INT": 50.0, "GPS_RAW_INT": GPS_HZ, "HOME_POSITION": 0.5,
+        "SYS_STATUS": 5.0, "VFR_HUD": 10.0, "ACTUATOR_OUTPUT_STATUS": 10.0,
+    },
+    "normal": {
+        "HEARTBEAT": 1.0, "ALTITUDE": 1.0, "ATTITUDE": 15.0, "BATTERY_STATUS": 0.5, "EXTENDED_SYS_STATE": 1.0,
+        "GLOBAL_POSITION_INT": 5.0, "GPS_RAW_INT": 1.0, "HOME_POSITION": 0.5, "LOCAL_POSITION_NED": 1.0,
+        "SYS_STATUS": 1.0, "VFR_HUD": 4.0, "ACTUATOR_OUTPUT_STATUS": 2.0,
+    },
+}  # fmt: skip
+
 FORCE_MAGIC = 21196  # param2 of ARM_DISARM that overrides the checks
 COMMANDER_PERIOD = 0.1  # s: the health and failsafe checks run at 10 Hz (inferred)
 
@@ -332,9 +353,11 @@ class PX4Profile(AutopilotProfile):
     def MAV_TYPE(self) -> int:  # noqa: N802 (the heartbeat field's name, as in base.py)
         return int(self.params["MAV_TYPE"])
 
-    # mavlink_main.cpp, MAVLINK_MODE_ONBOARD: SYS_STATUS and EXTENDED_SYS_STATE at 5 Hz (the
-    # attitude, position and IMU streams are the simulator's defaults already)
-    STREAMS_HZ = {"SYS_STATUS": 5.0, "EXTENDED_SYS_STATE": 5.0}
+    STREAMS = PX4_STREAMS  # per link kind; a version that differs overrides it
+
+    @classmethod
+    def stream_set(cls, kind: str) -> dict:
+        return dict(cls.STREAMS[kind])
 
     def __init__(self, core, options):
         self.core = core
@@ -349,7 +372,8 @@ class PX4Profile(AutopilotProfile):
         self.notices: list = []
         self.ocm_time = -math.inf  # last offboard_control_mode
         self.ocm_kind = None  # "attitude", "body_rate", "actuator"
-        self.home = None
+        # Commander sets home on the ground once it has a global position, and again at arming
+        self.home = np.array(core.vehicle.state.p, dtype=float) if options.global_position else None
         self.stack = Px4FlightStack(self.params, core.dt)
         self.task = None
         self.contact_since = 0.0
@@ -443,6 +467,17 @@ class PX4Profile(AutopilotProfile):
             if self.in_offboard:
                 rates = [math.nan if mask & bit else r for bit, r in zip((1, 2, 4), f["body_rates"])]
                 self.stack.set_rates_setpoint(rates, thrust)
+
+    def prearm_ok(self, now: float) -> bool:
+        """SYS_STATUS.hpp: PREARM_CHECK is healthy when health_report.can_arm_mode_flags has the
+        current mode: the arming rules of command_arm that do not depend on the moment (no RC:
+        no manual mode; OFFBOARD needs the offboard signal; Hold and Return a global position)."""
+        mode = self.user_mode
+        if mode in MANUAL_MODES:
+            return False
+        if mode == OFFBOARD:
+            return self.offboard_available(now)
+        return self.mode_can_run(mode)
 
     # -- commands ---------------------------------------------------------------------------
     def command_arm(self, now: float, param1: float, param2: float) -> int:
