@@ -92,7 +92,11 @@ mission:
     ramp_s: 2.0
     radius_m: 1.0               # r_d (chosen: the paper leaves it open)
     omega_rad_s: 0.5            # w_d (chosen)
-    attitude_scale: 1.0         # d(omega_D)/dt = scale * sin(t) [1, 2, 1], the paper's at 1
+    attitude_scale: 0.05        # d(omega_D)/dt = scale * sin(t) [1, 2, 1], the paper's at 1. The demo's default
+                                # (px4-1.14, attitude_thrust) cannot fly more on this airframe: PX4's allocator
+                                # takes the A2807's reverse thrust (0.6 of forward) for a full one, and the
+                                # reference's ever-growing rotation needs it (1.0 and 0.1 crash, 0.05 flies:
+                                # docs/simulator.md "Physics"). Per-motor on px4-1.13 flies 1.0 (4.3 cm RMS).
   land: {speed_m_s: 0.5}
 
 failsafe:

@@ -20,8 +20,9 @@ Start the MAVLink loopback simulator (`python -m sim`) and the offboard service 
 run`) as two processes talking MAVLink 2 over UDP on 127.0.0.1, and let the service do what it
 does on a vehicle: wait for the flight controller, request telemetry rates, stream setpoints,
 switch to OFFBOARD, arm, take off, fly the mission of the deployment (config/sitl.yaml: the
-paper's Section V reference on the 1.5 kg tilted hexarotor), land and disarm. A live status line
-shows the phase, tracking error, loop rate and timing while it flies.
+paper's Section V reference on the 1.5 kg tilted hexarotor, its tumbling scaled to 0.05, as much
+as stock PX4's allocator flies on this airframe's weaker reverse thrust), land and disarm. A live
+status line shows the phase, tracking error, loop rate and timing while it flies.
 
 Then it prints a summary: tracking errors measured after the take-off (RMS and maximum), the
 commands sent, the control rate, tick lateness and state age (median, p99), the fraction of ticks
@@ -179,7 +180,7 @@ def run(args) -> int:
                 child.stop()
         signal.signal(signal.SIGINT, previous)
     # The simulator's closing line says whether the vehicle crashed (the service cannot know).
-    line = sim.wait_line(lambda text: "crashed at" in text, 5.0) if sim is not None else None  # None at its end of output
+    line = sim.wait_line(lambda text: text if "crashed at" in text else None, 5.0) if sim is not None else None  # None at its end of output
     crash = line.split("; ")[-1] if line else None
     return _report(args, code, run_dir, say, folder, interrupted=ctrl_c.count > 0, crash=crash)
 
