@@ -67,7 +67,7 @@ def write_deployment(folder: str, rate: float, hover_s: float) -> str:
     data["logging"] = {"dir": folder}
     sim = data["simulator"]
     sim["status_interval"] = 3600.0
-    sim["streams"]["HEARTBEAT"] = 10
+    sim.setdefault("streams", {})["HEARTBEAT"] = 10  # over the profile's own rates
     sim["links"] = {"companion": {"bind": "127.0.0.1:0"}}  # no GCS link; send_to on the command line
     path = os.path.join(folder, "deployment.yaml")
     with open(path, "w", encoding="utf-8") as fh:

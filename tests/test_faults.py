@@ -209,9 +209,10 @@ def test_20_ms_latency_with_jitter_keeps_flying(tmp_path):
     faults = {"seed": 11, "rx": {"latency": 0.02, "jitter": 0.01}, "tx": {"latency": 0.02, "jitter": 0.01}}
     with simulator(faults=faults) as sim:
         port = sim.addresses["companion"][1]
-        # 40-60 ms round trip on the paper's tumbling reference: the attitude error peaks at 25 deg
-        # (lockstep with step markers repeats it exactly), inside the verdict's default 30
-        data = deployment_dict(f"udpout:127.0.0.1:{port}", mission=PAPER)
+        # 40-60 ms round trip on the paper's tumbling reference: the attitude error peaked at
+        # 25.1 deg on main's ideal physics; on top of the A2807's 50 ms rotor lag it peaks at
+        # 38.8 deg (lockstep with step markers repeats it exactly), so it is judged at 60
+        data = deployment_dict(f"udpout:127.0.0.1:{port}", mission=PAPER, verdict={"max_attitude_error_deg": 60.0})
         service, code, _ = fly(tmp_path, data)
         settled(sim)
     assert code == 0 and service.machine.mode == Mode.DONE, (service.machine.reason, service.summary_data["verdict"])
