@@ -157,7 +157,10 @@ class SimCore:
 
     # -- sending --------------------------------------------------------------------------
     def send(self, link: str, msg) -> None:
-        """Queue a message on one link (through the transmit loss/latency model)."""
+        """Queue a message on one link (through the transmit loss/latency model); None (a stream
+        with nothing to send, e.g. GPS_RAW_INT without a GPS) is not sent."""
+        if msg is None:
+            return
         lk = self.links[link]
         enc = lk.encoder
         data = msg.pack(enc)

@@ -81,12 +81,13 @@ def sys_status(core, m):
     current (cA) and remaining charge (%, rounded up)."""
     c = core.counters
     drop = int(10000 * c.rx_lost / max(1, c.rx_lost + c.rx_messages))
-    health = SENSORS | (mav.MAV_SYS_STATUS_PREARM_CHECK if core.autopilot.prearm_ok(core.time) else 0)
+    sensors = SENSORS if core.cfg.global_position else SENSORS & ~mav.MAV_SYS_STATUS_SENSOR_GPS
+    health = sensors | (mav.MAV_SYS_STATUS_PREARM_CHECK if core.autopilot.prearm_ok(core.time) else 0)
     v = core.vehicle
     current = -1 if math.isnan(v.battery_current) else int(round(v.battery_current * 100.0))
     remaining = -1 if math.isnan(v.battery_remaining) else int(math.ceil(v.battery_remaining))
     return m.sys_status_encode(
-        SENSORS, SENSORS, health, int(min(1000, core.load * 1000)), _mv(v.battery_voltage), min(current, 32767), remaining,
+        sensors, sensors, health, int(min(1000, core.load * 1000)), _mv(v.battery_voltage), min(current, 32767), remaining,
         min(drop, 10000), min(c.rx_malformed, 65535), 0, 0, 0, 0,
     )
 
@@ -138,7 +139,10 @@ def attitude(core, m):
 
 def global_position_int(core, m):
     """GLOBAL_POSITION_INT.hpp: lat/lon 1e7 deg, alt AMSL and relative to home (mm), NED velocity
-    (cm/s), heading (cdeg)."""
+    (cm/s), heading (cdeg). Only with a global position (the stream sends on a vehicle_global_position
+    update, which the estimator publishes only with one): none indoors."""
+    if not core.cfg.global_position:
+        return None
     s = core.vehicle.state
     n = core.noise
     p = n.vec(s.p, n.noise.position)
@@ -152,7 +156,10 @@ def global_position_int(core, m):
 
 def gps_raw_int(core, m):
     """GPS_RAW_INT: a 3-D fix at the vehicle's position (GNSS noise is the configured position
-    noise), eph/epv in cm, ground speed (cm/s), course over ground (cdeg)."""
+    noise), eph/epv in cm, ground speed (cm/s), course over ground (cdeg); none without a GPS
+    (`global_position` false: no sensor_gps to send)."""
+    if not core.cfg.global_position:
+        return None
     s = core.vehicle.state
     n = core.noise
     p = n.vec(s.p, n.noise.position)
@@ -167,7 +174,10 @@ def gps_raw_int(core, m):
 
 
 def home_position(core, m):
-    """HOME_POSITION.hpp: the home (where the autopilot last set it: boot or arming) in both frames."""
+    """HOME_POSITION.hpp: the home (where the autopilot last set it: boot or arming) in both frames;
+    nothing while no home is set (the stream sends only a home with valid_hpos)."""
+    if getattr(core.autopilot, "home", None) is None or not core.cfg.global_position:
+        return None
     h = _home_local(core)
     lat, lon, alt = _global(core, h)
     return m.home_position_encode(lat, lon, alt, *h.tolist(), [1.0, 0.0, 0.0, 0.0], 0.0, 0.0, 0.0, _us(core.time))

@@ -9,7 +9,9 @@ import math
 import pytest
 from pymavlink.dialects.v20 import common as mav
 
+from sim import SimulatorThread
 from sim.autopilots.px4_common import decode_custom_mode
+from sim.client import MavClient, loopback_config
 from conftest import LOCKSTEP_STEP
 
 STEP = LOCKSTEP_STEP
@@ -54,6 +56,33 @@ def test_streams_arrive_at_their_configured_rates(link):
     stamps = [m.time_boot_ms for m in client.of("ATTITUDE_QUATERNION")]
     gaps = {b - a for a, b in zip(stamps, stamps[1:])}
     assert gaps == {20}
+
+
+@pytest.mark.parametrize("global_position", [True, False])
+def test_the_global_messages_need_a_global_position(global_position):
+    """PX4 sends GLOBAL_POSITION_INT on an estimator global position, GPS_RAW_INT from a GPS and
+    HOME_POSITION once home is set (GLOBAL_POSITION_INT.hpp, HOME_POSITION.hpp): an indoor
+    vehicle (global_position false) sends none of them, no GPS sensor in SYS_STATUS, and cannot
+    arm in Hold, its boot mode (PREARM_CHECK unhealthy)."""
+    client = MavClient()
+    handle = SimulatorThread(loopback_config(client.port, lockstep_step=LOCKSTEP_STEP, autopilot="px4-1.14",
+                                             global_position=global_position)).start()
+    try:
+        client.connect(handle.addresses["companion"])
+        run_for(client, 2.5)  # HOME_POSITION is the slowest: 0.5 Hz
+        kinds = ("GLOBAL_POSITION_INT", "GPS_RAW_INT", "HOME_POSITION")
+        counts = {k: len(client.of(k)) for k in kinds}
+        st = client.of("SYS_STATUS")[-1]
+        assert (bool(st.onboard_control_sensors_present & mav.MAV_SYS_STATUS_SENSOR_GPS)) == global_position
+        assert (bool(st.onboard_control_sensors_health & mav.MAV_SYS_STATUS_PREARM_CHECK)) == global_position
+        assert len(client.of("ATTITUDE")) >= 200 and len(client.of("ALTITUDE")) >= 20  # the others are sent either way
+        if global_position:
+            assert counts["GLOBAL_POSITION_INT"] >= 100 and counts["GPS_RAW_INT"] >= 10 and counts["HOME_POSITION"] >= 1, counts
+        else:
+            assert counts == dict.fromkeys(kinds, 0)
+    finally:
+        handle.stop()
+        client.close()
 
 
 def test_set_message_interval_changes_a_rate_at_run_time(link):
