@@ -81,8 +81,10 @@ def sys_status(core, m):
     current (cA) and remaining charge (%, rounded up)."""
     c = core.counters
     drop = int(10000 * c.rx_lost / max(1, c.rx_lost + c.rx_messages))
+    # fillOutComponent: present as the health report has it, healthy unless it reports an error
+    # (so an absent GPS still reads healthy), enabled if present
     sensors = SENSORS if core.cfg.global_position else SENSORS & ~mav.MAV_SYS_STATUS_SENSOR_GPS
-    health = sensors | (mav.MAV_SYS_STATUS_PREARM_CHECK if core.autopilot.prearm_ok(core.time) else 0)
+    health = SENSORS | (mav.MAV_SYS_STATUS_PREARM_CHECK if core.autopilot.prearm_ok(core.time) else 0)
     v = core.vehicle
     current = -1 if math.isnan(v.battery_current) else int(round(v.battery_current * 100.0))
     remaining = -1 if math.isnan(v.battery_remaining) else int(math.ceil(v.battery_remaining))
