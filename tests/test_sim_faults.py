@@ -116,7 +116,8 @@ def test_param_set_changes_a_fault_at_run_time():
             client.tick(timeout=0.02)
         # From the PARAM_SET on (t > 0) every outgoing datagram is lost: what still arrives is
         # the tail of the t = 0 burst, and no answer to any tick.
-        assert client.of("TIMESYNC") == []
+        # (a TIMESYNC with tc1 0 is the simulator's own stream: from that t = 0 burst too, ts1 1 ns)
+        assert [m for m in client.of("TIMESYNC") if m.tc1 != 0 or m.ts1 > 1] == []
         assert all(getattr(m, "time_boot_ms", 0) == 0 and getattr(m, "time_usec", 0) == 0 for m in client.received)
         handle.stop()
         assert handle.simulator.core.counters.tx_lost >= 31  # at least the answers to 30 ticks + the PARAM_VALUE
