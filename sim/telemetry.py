@@ -186,16 +186,17 @@ def home_position(core, m):
 
 
 def vfr_hud(core, m):
-    """VFR_HUD.hpp on a multicopter without an airspeed sensor: airspeed = ground speed (no wind
-    known), heading (deg), throttle (% of the mean motor command), alt AMSL, climb rate."""
+    """VFR_HUD.hpp on a multicopter without an airspeed sensor: airspeed NaN (no sensor source),
+    ground speed, heading (deg), throttle (%; PX4's is |vehicle_thrust_setpoint|, here the mean
+    motor command, 0 disarmed), alt AMSL, climb rate."""
     s = core.vehicle.state
     V = s.R @ s.v
     speed = math.hypot(float(V[0]), float(V[1]))
     heading = int(round(math.degrees(_yaw(s.R)))) % 360
     cmds = np.nan_to_num(np.abs(core.vehicle.commands), nan=0.0)
-    throttle = int(round(100.0 * float(np.mean(cmds)))) if core.autopilot.armed else 0
+    throttle = min(100, int(round(100.0 * float(np.mean(cmds))))) if core.autopilot.armed else 0
     alt = core.cfg.home.alt_m - float(s.p[2])
-    return m.vfr_hud_encode(speed, speed, heading, throttle, alt, -float(V[2]))
+    return m.vfr_hud_encode(math.nan, speed, heading, throttle, alt, -float(V[2]))
 
 
 def altitude(core, m):

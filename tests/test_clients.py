@@ -151,6 +151,10 @@ def test_pymavlink_mavutil_reads_the_px4_streams_and_arms(gcs_sim):
         assert len(seen) == 8, sorted(seen)
         assert seen["GLOBAL_POSITION_INT"].lat == round(HOME["lat_deg"] * 1e7) and seen["GPS_RAW_INT"].fix_type == 3
         assert seen["ALTITUDE"].altitude_amsl == pytest.approx(HOME["alt_m"])
+        hud = seen["VFR_HUD"]  # on the ground, disarmed; no airspeed sensor: NaN, as PX4 sends it
+        assert math.isnan(hud.airspeed) and hud.groundspeed < 0.01 and hud.throttle == 0 and hud.alt == pytest.approx(HOME["alt_m"])
+        att = seen["ATTITUDE"]
+        assert all(math.isfinite(x) and abs(x) < 1e-6 for x in (att.roll, att.pitch, att.yaw))  # standing level, facing north
         st = seen["SYS_STATUS"]
         assert st.onboard_control_sensors_health & mavutil.mavlink.MAV_SYS_STATUS_PREARM_CHECK
         assert not st.onboard_control_sensors_present & mavutil.mavlink.MAV_SYS_STATUS_GEOFENCE
