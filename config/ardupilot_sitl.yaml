@@ -58,10 +58,10 @@ telemetry:
 control:
   rate_hz: 250                  # the bridge's output timeout: five control periods (20 ms)
   output: motors                # per-motor through the Lua bridge (attitude_thrust is refused on ArduPilot)
-  gains:
+  gains:                        # config/sitl.yaml's, tuned on the simulator's physics (docs/simulator.md)
     kp1: [2.0, 2.0, 2.0]
-    kp2: 13.5
-    kd: [0.4, 0.4, 0.55, 9.0, 9.0, 9.0]
+    kp2: 40.0
+    kd: [0.4, 0.4, 0.55, 15.0, 15.0, 15.0]
   actuator:
     message: set_actuator_control_target
     group: 0

@@ -10,8 +10,20 @@ simulator:
   system_id: 1
   component_id: 1
   physics_rate: 1000            # Hz, rigid-body integration (RKMK4)
-  motor_time_constant: 0.02     # s, first-order lag from command to thrust
+  # motor_time_constant: 0.05   # s, rotor-speed lag; default: the airframe's hardware.motor.time_constant
   ground_friction: 0.6          # Coulomb coefficient of the ground contact
+  physics:                      # each effect on/off (docs/simulator.md "Physics"); the data is the airframe's hardware:
+    rotor_drag: true            # H-force -k_h |T| v_inplane at every hub
+    body_drag: true             # -1/2 rho |v| (Cd A) v per body axis
+    inflow: true                # thrust loss T (1 - V_axial / V_pitch)
+    rotor_inertia: true         # spin-up reaction -J_r dOmega/dt and gyroscopic -omega x h_r
+    battery: true               # sag V = V_oc - I R, thrust ~ (V / V_ref)^2, state of charge
+    ground_effect: false        # Cheeseman-Bennett; off: not validated for 45 deg tilted rotors
+    crash: true                 # a touch-down past crash_limits stops the vehicle for good
+    yaw_friction: true          # the gear turns on the ground once the yaw torque beats mu N r_gear
+    air_density: 1.225          # kg/m^3 (ISA sea level)
+    initial_charge: 1.0         # state of charge at start
+    crash_limits: {vertical_speed: 3.0, horizontal_speed: 1.5, tilt_deg: 30.0}   # m/s, m/s, deg at touch-down
   status_interval: 5.0          # s between the one-line status prints
   pacing:
     mode: realtime              # realtime | lockstep
@@ -24,17 +36,9 @@ simulator:
       send_to: 127.0.0.1:14540  # the service: udpin:127.0.0.1:14540
     gcs:
       bind: 127.0.0.1:18570
-      send_to: 127.0.0.1:14550  # QGroundControl / MAVProxy
-      streams: {ATTITUDE_QUATERNION: 10, LOCAL_POSITION_NED: 5, ODOMETRY: 0, HIGHRES_IMU: 0}
-  streams:                      # Hz on every link unless the link says otherwise; 0 = off
-    HEARTBEAT: 1
-    SYS_STATUS: 1
-    EXTENDED_SYS_STATE: 1
-    ATTITUDE_QUATERNION: 50
-    LOCAL_POSITION_NED: 30
-    ODOMETRY: 30
-    HIGHRES_IMU: 50
-    ACTUATOR_OUTPUT_STATUS: 10
+      send_to: 127.0.0.1:14550  # QGroundControl / MAVProxy / MAVSDK: PX4's ground-station rates
+  # streams: the profile's (PX4's per link: docs/simulator.md "Streams"); e.g. {ATTITUDE: 0, ODOMETRY: 50}
+  home: {lat_deg: 47.397742, lon_deg: 8.545594, alt_m: 488.0}   # the local origin on Earth (PX4 SITL's)
   params:                       # initial values of the parameters served over MAVLink (the
                                 # airframe's CA_* come from the airframe; `hexa-offboard demo`
                                 # loads the whole file `fc-setup --fc px4` writes instead)
@@ -66,10 +70,10 @@ telemetry:
 
 control:
   rate_hz: 250
-  gains:                        # for tilted_hex_1p5kg: about 10 rad/s attitude, 3 rad/s position
-    kp1: [2.0, 2.0, 2.0]        # N m (rotational stiffness; diagonal of Kp1)
-    kp2: 13.5                   # N/m
-    kd: [0.4, 0.4, 0.55, 9.0, 9.0, 9.0]   # diagonal of Kd on [omega_e; v_e]
+  gains:                        # for tilted_hex_1p5kg: about 10 rad/s attitude, 5 rad/s position, both ~1 damped
+    kp1: [2.0, 2.0, 2.0]        # N m (rotational stiffness; diagonal of Kp1); more costs margin against the 50 ms rotors
+    kp2: 40.0                   # N/m: stiff, because a sagging pack leaves ~4 % of the thrust short and nothing integrates
+    kd: [0.4, 0.4, 0.55, 15.0, 15.0, 15.0]   # diagonal of Kd on [omega_e; v_e]
   output: attitude_thrust       # PX4 v1.14+: the reference attitude + a 3-D thrust_body; or motors
                                 # (#139: PX4 <= 1.13 pass-through mixer, the ArduPilot Lua bridge)
   attitude_thrust:              # PX4's attitude gains and rate limits, as fc-setup writes them
@@ -88,7 +92,11 @@ mission:
     ramp_s: 2.0
     radius_m: 1.0               # r_d (chosen: the paper leaves it open)
     omega_rad_s: 0.5            # w_d (chosen)
-    attitude_scale: 1.0         # d(omega_D)/dt = scale * sin(t) [1, 2, 1], the paper's at 1
+    attitude_scale: 0.05        # d(omega_D)/dt = scale * sin(t) [1, 2, 1], the paper's at 1. The demo's default
+                                # (px4-1.14, attitude_thrust) cannot fly more on this airframe: PX4's allocator
+                                # takes the A2807's reverse thrust (0.6 of forward) for a full one, and the
+                                # reference's ever-growing rotation needs it (1.0 and 0.1 crash, 0.05 flies:
+                                # docs/simulator.md "Physics"). Per-motor on px4-1.13 flies 1.0 (4.3 cm RMS).
   land: {speed_m_s: 0.5}
 
 failsafe:

@@ -93,7 +93,7 @@ class SimCore:
         af = cfg.airframe
         profile = profile_class(cfg.autopilot)
         self.params = ParamTable(SIM_DEFS + profile.PARAM_DEFS, _initial_params(cfg, profile))
-        self.vehicle = Vehicle(af, cfg.motor_time_constant, cfg.ground_friction, cfg.events)
+        self.vehicle = Vehicle(af, cfg.motor_time_constant, cfg.ground_friction, cfg.events, cfg.physics)
         self.dt = 1.0 / cfg.physics_rate
         rngs = make_rngs(cfg.faults.seed)
         self.noise = SensorNoiseModel(cfg.faults.noise, rngs["noise"])
@@ -159,7 +159,10 @@ class SimCore:
 
     # -- sending --------------------------------------------------------------------------
     def send(self, link: str, msg) -> None:
-        """Queue a message on one link (through the transmit loss/latency model)."""
+        """Queue a message on one link (through the transmit loss/latency model); None (a stream
+        with nothing to send, e.g. GPS_RAW_INT without a GPS) is not sent."""
+        if msg is None:
+            return
         lk = self.links[link]
         enc = lk.encoder
         data = msg.pack(enc)

@@ -202,7 +202,9 @@ def test_hand_back_starts_from_ardupilots_own_stale_state():
     the companion holds the vehicle 1 m higher, its altitude controller winds its throttle down,
     and LAND (which keeps a running vertical controller) starts from that throttle, not from the
     hover the vehicle was in: the vehicle first sinks fast. Not kinder than ArduPilot."""
-    c = ApClient()
+    # ideal physics: the open-loop commands below are the allocation of m g; drag, inflow and a
+    # sagging pack would make them a slow descent, and the test is about ArduPilot's state
+    c = ApClient(physics={k: False for k in ("rotor_drag", "body_drag", "inflow", "rotor_inertia", "battery", "ground_effect")})
     c.takeoff(1.5, seconds=5.0)
     hover = hover_commands(c)
     c.run(1.0, lambda: c.motors([u * 1.03 for u in hover]))  # climbing away from GUIDED's target

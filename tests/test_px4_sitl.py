@@ -145,34 +145,64 @@ def _sim(**keys):
     return SimulatorThread(loopback_config(None, lockstep_step=STEP, **keys))
 
 
-def test_the_mission_on_attitude_thrust_tracks_like_the_per_motor_flight(tmp_path):
-    """The same short paper mission: per-motor #139 on px4-1.13, attitude + 3-D thrust on px4-1.14
-    with the attitude setpoint led by the reference's rate (the default), and without the lead."""
-    results = {}
-    unled = dict(ATTITUDE_THRUST, attitude_thrust={"lead": False})
-    for name, fc, control in (("motors", "px4-1.13", {}), ("attitude_thrust", "px4-1.14", ATTITUDE_THRUST), ("unled", "px4-1.14", unled)):
+UNLED = dict(ATTITUDE_THRUST, attitude_thrust={"lead": False})
+
+
+def _fly_missions(tmp_path, mission, runs):
+    """`mission` flown once per (name, autopilot, control, verdict): per-motor #139 on px4-1.13,
+    attitude + 3-D thrust on px4-1.14; {name: (exit code, verdict, metrics, truth)}."""
+    out = {}
+    for name, fc, control, verdict in runs:
         (tmp_path / name).mkdir()
-        verdict = {"max_attitude_error_deg": 90.0} if name == "unled" else {}
         with _sim(autopilot=fc, params=LAND_ON_LOSS if fc == "px4-1.14" else {}) as sim:
             port = sim.addresses["companion"][1]
-            data = deployment_dict(f"udpout:127.0.0.1:{port}", mission=SHORT_PAPER, control=control, verdict=verdict)
+            data = deployment_dict(f"udpout:127.0.0.1:{port}", mission=mission, control=control, **({"verdict": verdict} if verdict else {}))
             service, code, _ = fly(tmp_path / name, data)
             truth = sim.snapshot()
-        assert code == 0 and service.machine.mode == Mode.DONE, (name, service.machine.reason, service.summary_data["verdict"])
-        results[name + "_verdict"] = service.summary_data["verdict"]
-        assert truth.landed and not truth.armed
-        results[name] = flight_metrics(flight_log_of(service))
-    m, a, u = results["motors"], results["attitude_thrust"], results["unled"]
+        assert service.machine.mode == Mode.DONE, (name, service.machine.reason)
+        out[name] = (code, service.summary_data["verdict"], flight_metrics(flight_log_of(service)), truth)
+    return out
+
+
+def test_the_mission_on_attitude_thrust_tracks_like_the_per_motor_flight(tmp_path):
+    """The paper's path with a tenth of its tumbling (attitude_scale 0.1, up to 18 deg of attitude
+    reference): both outputs track it within the default verdict."""
+    gentle = {**SHORT_PAPER, "trajectory": {**SHORT_PAPER["trajectory"], "attitude_scale": 0.1}}
+    r = _fly_missions(tmp_path, gentle, (("motors", "px4-1.13", {}, None), ("attitude_thrust", "px4-1.14", ATTITUDE_THRUST, None)))
+    for name, (code, verdict, _, truth) in r.items():
+        assert code == 0 and verdict["ok"] and truth.landed and not truth.armed and truth.crash is None, (name, verdict)
+    m, a = r["motors"][2], r["attitude_thrust"][2]
     assert a["tracked_ticks"] > 3.0 / STEP and a["saturated_fraction"] == 0.0
     assert a["position_rms_m"] < 1.5 * max(m["position_rms_m"], 0.01) and a["position_rms_m"] < 0.05
-    # PX4 tracks the attitude with its P law alone (the attitude branch of SET_ATTITUDE_TARGET
-    # takes no roll/pitch rate feed-forward), so a setpoint that is just the reference lags the
-    # tumbling reference by about omega / MC_ROLL_P (measured 26 deg RMS, 52 deg peak). Led by
-    # omega_D / P (autopilots.px4.attitude_lead) it measured 4.5 deg RMS, 10.6 peak: what is left
-    # is the rate loop's own lag. The per-motor flight has a fraction of a degree.
-    assert m["attitude_rms_deg"] < 1.0 and a["attitude_rms_deg"] < 8.0 and u["attitude_rms_deg"] > 15.0
-    assert results["attitude_thrust_verdict"]["ok"] and results["attitude_thrust_verdict"]["max_attitude_error_deg"] < 20.0
-    assert results["unled_verdict"]["max_attitude_error_deg"] > 30.0  # the default verdict would fail it
+    assert m["attitude_rms_deg"] < 1.0 and a["attitude_rms_deg"] < 10.0
+
+
+def test_the_paper_tumbling_on_attitude_thrust_is_led_but_not_ok_with_weak_reverse_thrust(tmp_path):
+    """The paper's whole tumbling reference (up to 4.9 rad/s). Per-motor, the service's allocator
+    knows the A2807's reverse thrust is 0.6 of its forward (config/airframes/tilted_hex_1p5kg.yaml)
+    and flies it. On attitude + 3-D thrust PX4 tracks the attitude with its P law alone (the
+    attitude branch of SET_ATTITUDE_TARGET takes no roll/pitch rate feed-forward), so a setpoint
+    that is just the reference lags by about omega / MC_ROLL_P: measured 27 deg RMS, 55 peak; led
+    by omega_D / P (autopilots.px4.attitude_lead, the default) 5.8 deg RMS, 14 peak. The position
+    is another matter: PX4's allocator has no reverse-thrust figure (CA_ROTORn_CT is one for both
+    directions), every reversing rotor gives 0.6 of what it allocated, and the flight saturates
+    (22 % of ticks) and drifts 2.2 m, judged not ok led or not (with the old symmetric +-12 N
+    rotors, on main before the physics, it tracked to < 5 cm)."""
+    r = _fly_missions(tmp_path, SHORT_PAPER, (
+        ("motors", "px4-1.13", {}, None),
+        ("attitude_thrust", "px4-1.14", ATTITUDE_THRUST, {"max_attitude_error_deg": 90.0}),
+        ("unled", "px4-1.14", UNLED, {"max_attitude_error_deg": 90.0}),
+    ))
+    code, verdict, m, truth = r["motors"]
+    # (~2 deg RMS: the rotors' aerodynamic damping the service does not model, as in test_sitl.py)
+    assert code == 0 and verdict["ok"] and m["attitude_rms_deg"] < 2.5 and m["position_rms_m"] < 0.05, verdict
+    assert truth.landed and not truth.armed and truth.crash is None
+    (_, _, a, _), (_, _, u, _) = r["attitude_thrust"], r["unled"]
+    assert a["attitude_rms_deg"] < 8.0 and u["attitude_rms_deg"] > 15.0  # the lead takes out PX4's P-law lag
+    for name in ("attitude_thrust", "unled"):
+        code, verdict, metrics, _ = r[name]
+        assert code != 0 and not verdict["ok"] and any("position error" in why for why in verdict["reasons"]), (name, verdict)
+        assert metrics["saturated_fraction"] > 0.05, name
 
 
 def test_a_lateral_step_of_the_reference_moves_the_vehicle_sideways_without_tilting_it(tmp_path):

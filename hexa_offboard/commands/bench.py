@@ -39,6 +39,7 @@ SUITES = [
     ("rx", "bench.bench_rx"),
     ("design", "bench.bench_design"),
     ("loop", "bench.bench_loop"),
+    ("physics", "bench.bench_physics"),
     ("sitl", "bench.bench_sitl"),
     ("flood", "bench.flood"),
 ]

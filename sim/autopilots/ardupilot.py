@@ -216,7 +216,10 @@ class ArduCopter(AutopilotProfile):
     # Copter's SRn_* defaults are all 0 (GCS_MAVLink_Parameters.cpp, APM_BUILD_COPTER_OR_HELI):
     # nothing but the 1 Hz HEARTBEAT until a client asks
     STREAMS_HZ = {name: (1.0 if name == "HEARTBEAT" else 0.0) for name in STREAM_DEFAULTS_HZ}
-    GCS_STREAMS_HZ = STREAMS_HZ  # the GCS link too: a ground station asks (REQUEST_DATA_STREAM)
+
+    @classmethod
+    def stream_set(cls, kind: str) -> dict:
+        return dict(cls.STREAMS_HZ)  # the GCS link too: a ground station asks (REQUEST_DATA_STREAM)
     LOOP_RATE = 400.0  # SCHED_LOOP_RATE
 
     @classmethod
