@@ -12,7 +12,7 @@ airframe: airframes/tilted_hex_1p5kg.yaml
 simulator:
   autopilot: px4-1.13
   physics_rate: 1000
-  motor_time_constant: 0.02
+  # motor_time_constant: the airframe's hardware.motor.time_constant (0.05 s: the A2807's rotor lag)
   pacing: {mode: realtime, speed: 1.0, lockstep_step: 0.004, lockstep_link: companion}
   links:
     companion: {bind: 127.0.0.1:14580, send_to: 127.0.0.1:14540}
@@ -41,14 +41,14 @@ control:
   rate_hz: 250
   gains:
     kp1: [2.0, 2.0, 2.0]
-    kp2: 13.5
-    kd: [0.4, 0.4, 0.55, 9.0, 9.0, 9.0]
+    kp2: 40.0                   # N/m and N s/m: config/sitl.yaml's, retuned for the simulator's physics
+    kd: [0.4, 0.4, 0.55, 15.0, 15.0, 15.0]
   output: motors                # #139 (px4-1.13): the rotors' wrench is what the service allocates
   interaction:
     tool_tip_m: [0.45, 0.0, 0.0]        # the same probe (the service's knowledge of it)
     observer_bandwidth_rad_s: 25        # time constant 40 ms
-    motor_time_constant_s: 0.02         # the simulator's motor_time_constant
-    admittance_damping_n_s_m: 6         # with kp2 13.5 N/m: the residual force decays at kp2 / D_a = 2.25 /s
+    motor_time_constant_s: 0.05         # the rotors' lag: the airframe's hardware.motor.time_constant
+    admittance_damping_n_s_m: 18        # with kp2 40 N/m: the residual force decays at kp2 / D_a = 2.2 /s (6 N s/m, 6.7 /s, rang at the 50 ms rotors: 0.58 N RMS)
     approach_speed_m_s: 0.05
     force_ramp_s: 1.0
     force_limit_n: 5.0

@@ -30,6 +30,7 @@ from hexa_offboard.errors import AirframeError, ConfigError
 from hexa_offboard.mavlink.endpoint import Endpoint, is_loopback, listens_on_every_interface, parse_connection, resolved_host
 from hexa_offboard.outputs import OUTPUTS
 from hexa_offboard.schema import DocTable, Group, Key, Same
+from hexa_offboard.setpoints import SETPOINTS
 from hexa_offboard.signing import SIGNING_KEYS, signing_from_section
 from hexa_offboard.yamlcheck import Section, load_yaml_file
 
@@ -206,7 +207,7 @@ ATTITUDE_THRUST = Group("AttitudeThrustConfig", "attitude_thrust", (
 INTERACTION = Group("InteractionConfig", "interaction", (
     Key.vector("tool_tip_m", 3, [0.0, 0.0, 0.0], doc="the tool tip, body FRD, m: the point that touches the surface"),
     Key.number("observer_bandwidth_rad_s", 25.0, gt=0.0, le=200.0, doc="K of the momentum observer: the estimate is the external wrench through 1/(1 + s/K)"),
-    Key.number("motor_time_constant_s", 0.02, ge=0.0, le=1.0, doc="the motors' first-order lag the observer models (the simulator's motor_time_constant)"),
+    Key.number("motor_time_constant_s", 0.02, ge=0.0, le=1.0, doc="the motors' first-order lag the observer models (the simulator's motor_time_constant: by default the airframe's hardware.motor.time_constant)"),
     Key.number("admittance_damping_n_s_m", 6.0, gt=0.0, le=1000.0, doc="D_a: the reference moves along the normal at (F_est - F_ref) / D_a"),
     Key.number("approach_speed_m_s", 0.05, gt=0.0, le=1.0, doc="speed of the tool tip towards the surface from the stand-off pose; also the admittance's speed limit"),
     Key.number("force_ramp_s", 1.0, gt=0.0, le=60.0, doc="the force reference rises (and falls) over this, minimum jerk"),
@@ -258,7 +259,7 @@ TRAJECTORY = Group("TrajectoryConfig", "trajectory", (
 ), checks=(_check_trajectory,))
 
 MISSION = Group("MissionConfig", "mission", (
-    Key.number("takeoff.height_m", 1.5, ge=MIN_CLEARANCE_M, le=100.0, field="takeoff_height_m", doc="take-off to this height above the take-off point"),
+    Key.number("takeoff.height_m", 1.5, ge=MIN_CLEARANCE_M, le=100.0, field="takeoff_height_m", machine="takeoff_height_m", doc="take-off to this height above the take-off point (ArduPilot: its own NAV_TAKEOFF climbs there)"),
     Key.number("takeoff.duration_s", 3.0, gt=0.0, le=120.0, field="takeoff_duration_s", doc="in this time (minimum jerk)"),
     TRAJECTORY,
     Key.number("land.stop_s", 1.5, gt=0.0, le=30.0, field="stop_s", doc="an interrupted mission slows to rest over this"),
@@ -278,6 +279,7 @@ FAILSAFE = Group("FailsafeConfig", "failsafe", (
     Key.number("land_timeout_s", 30.0, gt=0.0, le=3600.0, machine="land_timeout_s", doc="a landing that does not finish: stop streaming, exit 1"),
     Key.string("handover", "land", choices=("land", "hold"), machine="handover", doc="stopping while flying, the service asks the flight controller for this mode (PX4 AUTO.LAND / AUTO.LOITER, ArduPilot LAND / LOITER) until its heartbeat shows it, instead of going silent"),
     Key.number("handover_timeout_s", 3.0, gt=0.0, le=60.0, machine="handover_timeout_s", doc="how long to ask for the hand-over mode, or for a disarm after landing or after a failed handshake"),
+    Key.number("landed_disarm_wait_s", 1.0, gt=0.0, le=60.0, machine="landed_disarm_wait_s", doc="landed, but still armed this long after the disarm request (or the disarm refused): hand over to LAND as well, whose own landing disarms"),
 ), checks=(_check_failsafe,))
 
 def _check_verdict(v, where, ctx):
@@ -304,7 +306,7 @@ LOGGING = Group("LoggingConfig", "logging", (
 DEPLOYMENT = Group("Deployment", "", (
     Key.custom("airframe", _read_airframe, shown_type="path or mapping", doc="path (relative to the YAML's folder) or inline airframe; must be fully actuated (rank 6)"),
     Key.ignored("simulator", "the simulator's (docs/simulator.md); `check` validates it with the simulator's reader"),
-    LINK, TELEMETRY, CONTROL, HANDSHAKE, MISSION, FAILSAFE, VERDICT, LOGGING,
+    LINK, TELEMETRY, CONTROL, HANDSHAKE, MISSION, SETPOINTS, FAILSAFE, VERDICT, LOGGING,
 ), extra=(("source", str, dataclasses.MISSING),))
 
 DEFAULTS = DEPLOYMENT.defaults()  # dotted key -> default, for the modules that need one
@@ -368,6 +370,10 @@ def link_warnings(dep) -> list[str]:
     out = []
     if (dep.handshake.auto_offboard or dep.handshake.auto_arm) and not is_loopback(ep):
         out.append("handshake.auto_offboard/auto_arm are on for a link that is not loopback: on a real vehicle keep them off and let the pilot switch")
+    if dep.setpoints.enabled:
+        host = dep.setpoints.listen.rsplit(":", 1)[0].strip("[]")
+        if host not in ("127.0.0.1", "::1", "localhost"):
+            out.append(f"setpoints.listen {dep.setpoints.listen} is not loopback: any host that reaches it can steer the vehicle")
     if listens_on_every_interface(ep):
         out.append(
             f"link {ep.text} listens on every interface (it resolves to {resolved_host(ep)}): anyone on any network "

@@ -76,11 +76,12 @@ class TickRow:
 
     def state(self, s, age_s: float, q) -> None:
         v = self.values
+        x = s.flat  # R 9, p 3, omega 3, v 3 (hexa_offboard.mavlink.codec.VehicleState)
         v[self.i_fc_time] = s.fc_time
-        v[self.s_p] = s.p.tolist()
+        v[self.s_p] = x[9:12]
         v[self.s_q] = q
-        v[self.s_omega] = s.omega.tolist()
-        v[self.s_v] = s.v.tolist()
+        v[self.s_omega] = x[12:15]
+        v[self.s_v] = x[15:18]
         v[self.i_age] = age_s * 1e6
 
     def step(self, r, ref_q, res) -> None:
@@ -92,7 +93,7 @@ class TickRow:
         v[self.s_wrench] = res.wrench
         v[self.i_unalloc] = res.unallocated_norm
         v[self.i_sat] = res.saturated_rotors
-        v[self.s_thrust] = res.allocation.thrusts.tolist()
+        v[self.s_thrust] = res.allocation.thrust_list
         v[self.s_setpoint] = res.setpoint
 
 
@@ -109,10 +110,11 @@ def mode_legend() -> str:
 
 
 # the mission phase of a tick (mission.Mission.phase), 0 before the mission starts
-PHASES = ("none", "takeoff", "hover", "trajectory", "waypoint", "hold", "stopping", "leveling", "descending", "on_ground", "approach", "contact", "retract")
+# new phases go at the end: the codes of the old ones are in logs already written
+PHASES = ("none", "takeoff", "hover", "trajectory", "waypoint", "hold", "stopping", "leveling", "descending", "on_ground", "ground", "live", "approach", "contact", "retract")
 PHASE_CODES = {name: i for i, name in enumerate(PHASES)}
 # from the end of the take-off to the start of the descent (which ends in ground contact)
-TRACKING_PHASES = tuple(PHASE_CODES[p] for p in ("hover", "trajectory", "waypoint", "hold", "stopping", "leveling", "approach", "retract"))
+TRACKING_PHASES = tuple(PHASE_CODES[p] for p in ("hover", "trajectory", "waypoint", "hold", "stopping", "leveling", "live", "approach", "retract"))
 
 
 def phase_code(name: str) -> int:

@@ -13,8 +13,10 @@ with [tau_u; f_u] = M lambda the rotors' wrench and [tau_e; f_e] the external on
 obeys dr/dt = K (W_e - r): each component is the external wrench through a first-order low pass
 of bandwidth K (rad/s), from velocities only (no differentiated acceleration: white velocity
 noise sigma reaches the force estimate as K m sigma, not as m sigma / dt). The applied wrench is the commanded
-rotor thrusts through the same first-order motor lag the simulator and a real ESC have
-(time constant tau_m), integrated exactly over each interval between samples.
+rotor thrusts (the service passes those its wire commands give through the motor map, dead band
+included) through a first-order motor lag (time constant tau_m; the simulator lags the rotor
+speed, whose square is the thrust: close to it for small changes), integrated exactly over each
+interval between samples.
 
 Force layer (`ContactController`), on a known surface (point, unit normal n out of it) with the
 tool tip r_t (body FRD):

@@ -31,21 +31,24 @@ from hexa_offboard.interaction import STATE_NAMES, ContactController, ContactSta
 from hexa_offboard.logfile import RecordFile, write_atomically
 from hexa_offboard.mavlink.codec import Encoder, TelemetryDecoder, ack_name
 from hexa_offboard.mavlink.connection import open_link
-from hexa_offboard.mavlink.receiver import Receiver, new_mavlink
+from hexa_offboard.mavlink.fastpath import make_receiver
+from hexa_offboard.mavlink.receiver import new_mavlink
 from hexa_offboard.mavlink.tlog import TlogWriter
 from hexa_offboard.mission import Mission
 from hexa_offboard.outputs import make_output
 from hexa_offboard.se3 import quat_from_rot_flat
 from hexa_offboard.autopilots import mode_command
-from hexa_offboard.service import CMD_DO_SET_MODE, FLYING, ServiceMachine
+from hexa_offboard.service import CMD_DO_SET_MODE, FLYING, Mode, ServiceMachine
 from hexa_offboard.signing import SigningConfig, apply_signing
+from hexa_offboard.spin import SpinMargin
 from hexa_offboard.stats import Histogram
 from hexa_offboard.step import ControlStep
 from hexa_offboard.verdict import FlightJudge, Limits
 
 MSG_ID_SYSTEM_TIME = 2  # the lockstep simulator's step marker (sim/server.py)
 COARSE_MARGIN_S = 0.0012
-SPIN_MARGIN_S = 0.00008
+SPIN_MARGIN_S = 0.00008  # the most the fine wait spins (RealClock.spin learns less when it can)
+DRAIN_PER_WAIT = 256  # datagrams read per select() in the fine wait (each read also checks the time)
 MAV_STATE_STANDBY = 3
 MAV_STATE_ACTIVE = 4
 MAV_STATE_CRITICAL = 5
@@ -77,6 +80,9 @@ class RealClock:
     now = staticmethod(time.monotonic)
     _link = _transport = _sock = None
 
+    def __init__(self):
+        self.spin = SpinMargin(hi=SPIN_MARGIN_S)  # learnt from select()'s overshoot (hexa_offboard.spin)
+
     def attach(self, link) -> None:
         self._link = link
 
@@ -93,7 +99,8 @@ class RealClock:
             await asyncio.sleep(remaining - COARSE_MARGIN_S)
         else:
             await asyncio.sleep(0)  # timers, signals and the serial link run every tick
-        while (remaining := deadline - time.monotonic() - SPIN_MARGIN_S) > 0:
+        wake = deadline - self.spin.value
+        while (remaining := wake - time.monotonic()) > 0:
             sock = self._socket()
             try:
                 readable = sock is not None and select.select((sock,), (), (), remaining)[0]
@@ -103,7 +110,12 @@ class RealClock:
                 time.sleep(remaining)
                 break
             if not readable:
+                self.spin.observe(time.monotonic() - wake)
                 break
+            drain = getattr(self._link, "drain", None)
+            if drain is not None:  # read what is there now, up to the spin (hexa_offboard.mavlink.connection)
+                if drain(DRAIN_PER_WAIT, wake):
+                    continue
             # asyncio's selector loop resumes this task before the read callbacks it has just
             # queued, so yield twice; each callback reads one datagram, hence the repeat.
             await asyncio.sleep(0)
@@ -138,7 +150,8 @@ class LockstepClock:
     pulse = True
     one_datagram_per_tick = True  # the service coalesces a tick's packets: one tick, one step
 
-    def __init__(self, step: float):
+    def __init__(self, step: float, step_markers: bool = True):
+        """`step_markers`: the simulator sends them (ours does); False: telemetry stamps only."""
         self.step = step
         self._n = 0  # datagrams sent: the simulator's steps, what its telemetry is matched against
         self._idle = 0  # ticks that sent nothing: time passes for the service's timeouts only
@@ -148,12 +161,22 @@ class LockstepClock:
         self._event = None
         self._sock = None
         # Step markers (sim/server.py): the simulator's time at the end of each step it took on one
-        # of our datagrams. The first one anchors the mapping (its step answers the datagram we
-        # had just sent); the step of our n-th datagram then ends at t_a + (n - n_a) step, so a
-        # lost or late marker can never be taken for the one we wait for.
+        # of our datagrams. The first one anchors the mapping: it answers our first datagram (the
+        # simulator answers every one, in order), so the step of our n-th datagram ends at
+        # t_a + (n - n_a) step with n_a = 1, and a lost or late marker can never be taken for the
+        # one we wait for. (Anchoring on the datagrams sent by the time the first marker arrives
+        # is wrong by one whenever that marker took longer than REPLY_TIMEOUT_S: every later tick
+        # then ran a step early, on the previous step's telemetry.) If our first datagrams were
+        # lost (no simulator yet) the anchor is late: a wait then times out although a marker came
+        # after our latest datagram, and the mapping is re-anchored on it (exact: nothing in flight).
         self._marker_anchor = None  # (t_a, n_a)
         self._marker_t = -math.inf  # the latest marker's time
+        self._marker_n = 0  # datagrams sent when the latest marker arrived
         self._marker_silent = False  # a marker wait timed out: short waits until one comes again
+        # Until the first marker, the first datagram's wait is for that marker (its step's
+        # telemetry arrives before it, and ticking on that would set the anchor a datagram late);
+        # a simulator that sends none is known after MARKER_TIMEOUT_S, then telemetry stamps rule.
+        self._markers_absent = not step_markers
 
     def now(self) -> float:
         return (self._n + self._idle) * self.step
@@ -180,9 +203,16 @@ class LockstepClock:
 
     def on_step_marker(self, t: float) -> None:
         """The simulator finished a step (ending at simulated time t) and sent all it produced."""
-        if self._marker_anchor is None:
+        anchor = self._marker_anchor
+        if anchor is None:
+            self._marker_anchor = (t, 1)  # the simulator answers every datagram, in order
+        elif t > anchor[0] + (self._n - anchor[1] + 0.5) * self.step:
+            # A marker can never answer a datagram not sent yet: one later than our latest
+            # datagram's step means the simulator stepped for someone else too; re-anchor on it.
             self._marker_anchor = (t, self._n)
-        self._marker_t = max(self._marker_t, t)
+        if t >= self._marker_t:
+            self._marker_t = t
+            self._marker_n = self._n
         if self._event is not None and self._caught_up():
             self._event.set()
 
@@ -193,6 +223,8 @@ class LockstepClock:
             if caught:
                 self._marker_silent = False
             return caught
+        if not self._markers_absent and self._n > 0:  # the first marker decides
+            return False
         if self._k0 == -math.inf:  # no telemetry yet: wait for the first answer
             return False
         return self._stamp >= self._k0 + self._n - 1
@@ -210,11 +242,18 @@ class LockstepClock:
             # With markers the wait is for the step's end, not for a guess at it: long, unless
             # the markers have stopped (then ticks go on at the short timeout until one returns).
             markers = self._marker_anchor is not None
-            timeout = self.MARKER_TIMEOUT_S if markers and not self._marker_silent else self.REPLY_TIMEOUT_S
+            first = not markers and not self._markers_absent and self._n > 0
+            timeout = self.MARKER_TIMEOUT_S if first or (markers and not self._marker_silent) else self.REPLY_TIMEOUT_S
             try:
                 await asyncio.wait_for(self._event.wait(), timeout)
             except asyncio.TimeoutError:
-                self._marker_silent = markers  # a cut, or the simulator is gone
+                if markers and self._marker_n == self._n:
+                    # a marker came after our latest datagram, yet not the awaited one: the
+                    # anchor is late (early datagrams lost); the latest marker answers the latest
+                    self._marker_anchor = (self._marker_t, self._n)
+                else:
+                    self._marker_silent = markers  # a cut, or the simulator is gone
+                self._markers_absent = self._markers_absent or (first and self._marker_anchor is None)
         # the answer is a burst of datagrams: read all that have arrived before ticking
         for _ in range(100):
             if self._sock is None or not select.select([self._sock], [], [], 0)[0]:
@@ -225,7 +264,9 @@ class LockstepClock:
 class OffboardService:
     """`await OffboardService(deployment).run()` -> exit code. `out` receives status lines."""
 
-    def __init__(self, dep: Deployment, log_dir: str | None = None, out=None, clock=None, install_signals: bool = True):
+    def __init__(self, dep: Deployment, log_dir: str | None = None, out=None, clock=None, install_signals: bool = True, plan=None):
+        """`plan`: the mission's commands (hexa_offboard.mission records); None flies the YAML
+        mission (mission.commands_from_config), [] waits for the API's (hexa_offboard/api.py)."""
         self.dep = dep
         self.out = out if out is not None else (lambda line: print(line, flush=True))
         self.clock = clock or RealClock()
@@ -246,7 +287,20 @@ class OffboardService:
         self.step = ControlStep(af, dep.control.gains, self.gravity, self.output)
         self.controller = self.step.controller
         ic = dep.control.interaction
-        self.mission = Mission(dep.mission, ic)
+        self.mission = Mission(dep.mission, plan, ic)
+        self.live = None  # live setpoints (hexa_offboard/setpoints.py), if enabled
+        self.setpoint_endpoint = None
+        if dep.setpoints.enabled:
+            from hexa_offboard.errors import ConfigError
+            from hexa_offboard.setpoints import LiveSetpoints, bounds_from_airframe
+
+            sp = dep.setpoints
+            try:
+                bounds = bounds_from_airframe(af, float(self.gravity[2]), sp.max_speed_m_s, math.radians(sp.max_rate_deg_s), sp.reference_share, sp.torque_share)
+            except ValueError as exc:
+                raise ConfigError(str(exc), source=dep.source, key="setpoints") from None
+            self.live = LiveSetpoints(sp, bounds, dep.link.system_id, dep.link.component_id)
+        self.tick_hooks = []  # f(now) after every tick (the API's waiters and telemetry)
         # The external wrench observer runs on every flight (its estimate is logged); the force
         # layer only on a contact mission (hexa_offboard.interaction, docs/interaction.md).
         self.observer = WrenchObserver(af.mass, af.inertia, self.gravity, af.effectiveness, ic.observer_bandwidth_rad_s, ic.motor_time_constant_s)
@@ -254,6 +308,8 @@ class OffboardService:
         self.contact = ContactController(ic, tr.surface_normal, tr.force_n, tr.hold_s) if tr.type == "contact" else None
         self._contact_stats = ContactStats()
         self._last_track_t = None
+        mm = getattr(self.output, "motors", None)  # per-motor output: its MotorMap
+        self._sent_thrusts = None if mm is None else (mm.command_to_thrust_list if mm.model == "signed_square" else mm.command_to_thrust)
         v = dep.verdict
         self.judge = FlightJudge(Limits(v.max_position_error_m, v.max_attitude_error_deg, v.max_saturated_fraction, v.max_touchdown_speed_m_s))
         link = dep.link
@@ -287,6 +343,7 @@ class OffboardService:
         self.tracked_ticks = 0
         self._last = {}  # latest numbers for the status line
         self._ref_att = ((), ())  # the logged reference attitude and its quaternion
+        self._ground = None  # NED position where the autopilot's own take-off began (HandshakePlan.takeoff_first)
         self.log_columns = columns(self.n, self.output.columns)
         self.row = TickRow(self.log_columns, self.n)
 
@@ -357,6 +414,8 @@ class OffboardService:
             # no later packet, genuine or forged, moves it (the link drops other sources).
             self._fc_pinned = True
             how = self.link.pin(addr)
+            if getattr(self.receiver, "kernel_filter", False) and hasattr(self.link, "filter_ids"):  # UDP: the kernel drops other systems' datagrams
+                how += "; " + self.link.filter_ids(self.decoder.fc_system_id, self.decoder.fc_component_id)
             link_id = self.decoder.fc_link_id
             ids = f"{self.decoder.fc_system_id}/{self.decoder.fc_component_id}" + (f", signing link {link_id}" if link_id is not None else "")
             self._event(rx_time, "info", f"flight controller {ids} pinned: {how}")
@@ -364,7 +423,7 @@ class OffboardService:
             hb = ev.data
             if self.encoder.target_system == 0:
                 self.encoder.target_system = self.decoder.fc_system_id
-            self.machine.heartbeat(rx_time, hb.armed, hb.offboard, hb.mode_name(), hb.autopilot, hb.failsafe)
+            self.machine.heartbeat(rx_time, hb.armed, hb.offboard, hb.mode_name(), hb.autopilot, hb.failsafe, hb.active)
         elif kind == "ack":
             command, result = ev.data
             self.machine.ack(rx_time, command, result, ack_name(result))
@@ -423,11 +482,14 @@ class OffboardService:
         elif kind == "version":
             self._send(enc.request_autopilot_version())
         elif kind == "offboard":
-            self._send(enc.set_mode_offboard())
+            hb = self.decoder.heartbeat
+            self._send(enc.command_long(CMD_DO_SET_MODE, *mode_command(hb.autopilot if hb else None, "offboard")))
         elif kind == "arm":
             self._send(enc.arm(True))
         elif kind == "disarm":
-            self._send(enc.arm(False))
+            self._send(enc.arm(False, force=req[1:] == ("force",)))
+        elif kind == "takeoff":
+            self._send(enc.takeoff(req[1]))
         elif kind == "mode":
             hb = self.decoder.heartbeat
             self._send(enc.command_long(CMD_DO_SET_MODE, *mode_command(hb.autopilot if hb else None, req[1])))
@@ -439,7 +501,7 @@ class OffboardService:
         self.t0 = clock.now()
         self._open_logs()
         self.machine = ServiceMachine(machine_config(self.dep), self.t0)
-        self.receiver = Receiver(self.mav, self._on_message, self.tlog, self._handler_error)
+        self.receiver = make_receiver(self.mav, self._on_message, self.tlog, self._handler_error, self.decoder, self.signing)
         ep = self.dep.link.endpoint
         self.link_datagram = ep.datagram
         loop = asyncio.get_running_loop()
@@ -448,6 +510,15 @@ class OffboardService:
         except Exception:
             self._close_logs()
             raise
+        if self.live is not None:
+            from hexa_offboard.setpoints import SetpointEndpoint
+
+            try:
+                self.setpoint_endpoint = await SetpointEndpoint.open(self.dep.setpoints, self.live, self.clock.now, self.dep.link.system_id, self.dep.link.component_id)
+            except Exception:
+                self.link.close()
+                self._close_logs()
+                raise
         if hasattr(clock, "attach"):
             clock.attach(self.link)
         where = ep.describe()
@@ -457,6 +528,9 @@ class OffboardService:
         self._event(self.t0, "info", f"link open: {where}; control at {self.dep.control.rate_hz:g} Hz; logs in {self.run_dir}")
         if self.signing.enabled:
             self._event(self.t0, "info", self.signing.cfg.describe())
+        if self.setpoint_endpoint is not None:
+            host, port = self.setpoint_endpoint.local_address[:2]
+            self._event(self.t0, "info", f"live setpoints on UDP {host}:{port}; reference bounds: {self.live.bounds.how}")
         for warning in link_warnings(self.dep):
             self._event(self.t0, "warning", warning)
         if self.install_signals:
@@ -470,6 +544,8 @@ class OffboardService:
                     loop.remove_signal_handler(sig)
             self._drain_machine_log()
             self.link.close()
+            if self.setpoint_endpoint is not None:
+                self.setpoint_endpoint.close()
             self._finish()
         return self.exit_code()
 
@@ -521,6 +597,16 @@ class OffboardService:
             if now >= next_flush:
                 self._flush()
                 next_flush = now + flush_every
+            for hook in list(self.tick_hooks):  # the API's: a bug there stops streaming like one in a tick
+                try:
+                    hook(now)
+                except Exception as exc:
+                    import traceback
+
+                    if self.events is not None:
+                        self.events.append(traceback.format_exc().encode("utf-8", "replace"))
+                    machine.fault(now, f"internal error in a tick hook: {exc!r}; stopped streaming")
+                    self.tick_hooks.remove(hook)
             if machine.done:
                 break
             deadline += period
@@ -537,15 +623,25 @@ class OffboardService:
         age = None if state is None else now - state.rx_time
         flight_complete = mission.flight is not None and mission.flight_complete(now)
         landing_complete = mission.landing is not None and state is not None and age <= self.dep.telemetry.max_state_age_s and mission.landing_complete(now, state.p)
-        d = m.tick(now, age, flight_complete, landing_complete)
+        takeoff_complete = self._ground is not None and state is not None and age <= self.dep.telemetry.max_state_age_s and m.plan.takeoff_reached(
+            self._ground[2] - float(state.p[2]), -float(state.R[2] @ state.v), self.dep.mission.takeoff_height_m)
+        live = self.live
+        land_request = live.land_request(now) if live is not None else None
+        d = m.tick(now, age, flight_complete, landing_complete, takeoff_complete, land_request)
         for req in d.requests:
             self._request(now, req)
+        if d.mark_ground:  # the autopilot takes off itself from here: the mission's take-off point
+            self._ground = state.p.copy()
         if d.begin_mission:
-            mission.start(now, _pose(state))
-            self.judge.start(float(state.p[2]))
+            mission.start(now, _pose(state), ground=self._ground)
+            self.judge.start(float(state.p[2] if self._ground is None else self._ground[2]))
             self._event(now, "info", f"mission planned from {np.round(state.p, 3).tolist()} m (NED)")
+            if live is not None:
+                live.start_flight(state.p)
         if d.begin_landing:
             mission.begin_landing(now)
+        if live is not None:
+            self._live_tick(now, state, m.mode)
         row = self.row
         v = row.values
         row.clear()
@@ -553,13 +649,13 @@ class OffboardService:
         v[row.i_phase] = phase_code(mission.phase(now)) if mission.flight is not None and m.mode in FLYING else 0
         v[row.i_late] = late * 1e6
         if state is not None:
-            row.state(state, age, state.q or quat_from_rot_flat(state.R.ravel().tolist()))
+            x = state.flat  # R row-major 9, p 3, omega 3, v 3 (floats: no numpy per tick)
+            row.state(state, age, state.q or quat_from_rot_flat(x[:9]))
             if age <= self.dep.telemetry.max_state_age_s:
-                R2 = state.R[2]
-                self.judge.telemetry(float(state.p[2]), float(R2[0] * state.v[0] + R2[1] * state.v[1] + R2[2] * state.v[2]))
+                self.judge.telemetry(x[11], x[6] * x[15] + x[7] * x[16] + x[8] * x[17])  # p_d and the NED down speed (R row 3 . v)
         sent = 0
         if d.command == "idle":
-            x = None if state is None else state.R.ravel().tolist()
+            x = None if state is None else state.flat[:9]
             setpoint = self.step.idle(x)
             v[row.s_setpoint] = setpoint
             sent = self._send(self.output.pack(self.encoder, now, setpoint))
@@ -580,6 +676,22 @@ class OffboardService:
         if self.flight_log is not None:
             self.flight_log.write(v)
 
+    def _live_tick(self, now, state, mode) -> None:
+        """Live setpoints: take over, advance the smoothed reference, land from its rest."""
+        live, mission = self.live, self.mission
+        if mode not in FLYING:
+            live.stop_flight()  # setpoints are refused (`not_flying`) unless the service flies
+        elif mode == Mode.ACTIVE and live.wants_control(now):
+            mission.engage_live(now, live.engage(now, mission.reference_flat(now)))
+            self._event(now, "info", "live setpoints took over from the mission (priority: pilot, live setpoints, mission)")
+        if live.smoother is not None and mode in FLYING and mission.landing is None:
+            for level, text in live.step(now, 1.0 / self.dep.control.rate_hz, landing=mission.live_landing_due()):
+                self._event(now, level, text)
+            if mission.live_landing_due() and live.smoother.at_rest:
+                mission.land_from_live(now)
+        if self.setpoint_endpoint is not None and state is not None:
+            self.setpoint_endpoint.send_state(now, state, mission.home if mode in FLYING else None)
+
     def _log_fault_row(self) -> None:
         """The faulting tick's row, as far as the tick got: the flight log still ends at the last
         tick (the row is written last in _tick, so it is missing exactly when the tick raised)."""
@@ -593,10 +705,9 @@ class OffboardService:
             pass
 
     def _track(self, now, state) -> bool:
-        R = state.R
-        x = (*R.ravel().tolist(), *state.p.tolist(), *state.omega.tolist(), *state.v.tolist())
         r = self.mission.reference_flat(now)
         obs = self.observer
+        x = state.flat
         obs.update(state.fc_time, x)
         extra = None
         cc = self.contact
@@ -613,7 +724,11 @@ class OffboardService:
             r, extra = cc.shape(now, dt, x, r, obs.force_world, obs.r_body[:3])
         self._last_track_t = now
         res = self.step.run(x, r, extra)
-        obs.command(res.allocation.thrusts)
+        # what the rotors get: the thrusts of the commands sent, through the motor map's dead
+        # band and limits (the A2807's linear table makes its 0.05 dead band a thrust step of
+        # up to 0.8 N a rotor, which the observer would read as external); attitude_thrust
+        # (PX4 allocates): the allocation's
+        obs.command(self._sent_thrusts(res.setpoint) if self._sent_thrusts is not None else res.allocation.thrust_list)
         ok = self._send(self.output.pack(self.encoder, now, res.setpoint))
         # logging only from here on
         self.tracked_ticks += 1
@@ -692,6 +807,7 @@ class OffboardService:
             "rx": self.receiver.counters.as_dict(),
             "telemetry_rejected": rejected,
             "telemetry_accepted": self.decoder.accepted,
+            "fc_heartbeats": self.decoder.heartbeats,
             "fc_reboots": self.decoder.reboots,
             "estimator_resets": self.decoder.estimator_resets,
             "link": asdict(self.link.counters) if self.link is not None else {},
@@ -702,6 +818,7 @@ class OffboardService:
             "observer": {"bandwidth_rad_s": self.observer.K, "rejected": self.observer.rejected,
                          "last_estimate_body": [float(c) for c in self.observer.r_body]},
             "interaction": self._contact_stats.summary(self.contact),
+            "setpoints": self.live.summary() if self.live is not None else None,
             "run_dir": self.run_dir,
         }
 

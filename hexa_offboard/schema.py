@@ -38,7 +38,9 @@ class Same:
 
 @dataclasses.dataclass(frozen=True)
 class Computed:
-    """A default computed from the keys read before it: `Computed(fn(values), "text for the docs")`."""
+    """A default computed from the keys read before it: `Computed(fn(values), "text for the docs")`.
+    `values` also holds the reader's context (the parent's values and what the caller passed as
+    `ctx`), under the group's own: a sub-section's default may depend on the file it sits in."""
 
     fn: Callable
     text: str
@@ -107,7 +109,7 @@ class Key:
         if isinstance(default, Same):
             default = values[default.path]
         elif isinstance(default, Computed):
-            default = default.fn(values)
+            default = default.fn(ctx)  # the group's values over its context (Group.read passes both)
         if default is None and self.kind in ("number", "integer", "string", "vector") and sec.raw(name, None) is None:
             return None
         bounds = {k: v for k, v in (("gt", self.gt), ("ge", self.ge), ("lt", self.lt), ("le", self.le)) if v is not None}

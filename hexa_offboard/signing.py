@@ -322,6 +322,7 @@ class SigningSession:
         self.cfg = cfg
         self.counters = counters if counters is not None else SigningCounters()
         self._key = cfg.key.reveal() if cfg.enabled else b""
+        self._keyed = hashlib.sha256(self._key)  # the key absorbed once: each check copies it (~0.35 us less a frame)
         self._streams: dict[tuple[int, int, int], int] = {}  # (link id, sysid, compid) -> last timestamp
         self._clock = signing_timestamp(now_unix)
         self._attached: weakref.WeakSet = weakref.WeakSet()
@@ -370,7 +371,9 @@ class SigningSession:
         """Replaces MAVLink.check_signature: verify first, then the timestamp rules."""
         link_id = msgbuf[-13]
         timestamp = int.from_bytes(msgbuf[-12:-6], "little")
-        digest = hashlib.sha256(self._key + bytes(msgbuf[:-6])).digest()[:6]
+        h = self._keyed.copy()  # = sha256(key + frame up to the signature), without the concatenation
+        h.update(msgbuf[:-6])
+        digest = h.digest()[:6]
         if not hmac.compare_digest(digest, bytes(msgbuf[-6:])):
             self.counters.bad_signature += 1
             self._signature_failed = True
@@ -400,6 +403,20 @@ class SigningSession:
             return True
         self.counters.unsigned_rejected += 1
         return False
+
+    # -- called by receivers that parse frames themselves (hexa_offboard.mavlink.fastpath) -----
+    def check_frame(self, mav, frame, sysid: int, compid: int) -> bool:
+        """A signed frame whose CRC is good: the same verdict and counters as pymavlink's parse
+        with this session attached (signature, then the stream's timestamp; a failure is never
+        rescued by allow_unsigned)."""
+        ok = self._check(mav, frame, sysid, compid)
+        self._signature_failed = False
+        return ok
+
+    def accept_unsigned(self, mav, msg_id: int) -> bool:
+        """An unsigned frame whose CRC is good: allowed only with allow_unsigned (counted)."""
+        self._signature_failed = False
+        return self._allow_unsigned(mav, msg_id)
 
     def _decode(self, mav, dialect, msgbuf):
         """MAVLink.decode plus the signature rules for message ids the dialect does not know."""

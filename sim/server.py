@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import asyncio
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -54,6 +54,9 @@ class Snapshot:
     thrusts: np.ndarray  # N
     counters: dict
     overruns: int
+    autopilot: dict = field(default_factory=dict)  # the profile's own (ardupilot: the Lua bridge's counts)
+    crash: dict | None = None  # sim.vehicle.Crash.as_dict() once the vehicle has crashed
+    battery: dict | None = None  # voltage (V), current (A), remaining (%), consumed_mah; NaN: not simulated
     contact_wrench: np.ndarray = None  # body FRD [tau; f] (N m, N) the surfaces apply (zeros: none)
     in_contact: bool = False
     external_wrench: np.ndarray = None  # body FRD [tau; f]: contact + scripted wrenches + wind
@@ -169,7 +172,7 @@ class Simulator:
         p = s.position
         return (
             f"t={s.time:8.2f}s mode={s.mode:<11} {'ARMED   ' if s.armed else 'disarmed'} "
-            f"{'landed' if s.landed else 'flying'} pos=({p[0]:+.2f},{p[1]:+.2f},{p[2]:+.2f}) "
+            f"{'CRASHED' if s.crash else 'landed' if s.landed else 'flying'} pos=({p[0]:+.2f},{p[1]:+.2f},{p[2]:+.2f}) "
             f"rx={c['rx_datagrams']} tx={c['tx_datagrams']} lost rx/tx={c['rx_lost']}/{c['tx_lost']} "
             f"bad={c['rx_malformed']} unknown={c['rx_unknown']} foreign={c['rx_foreign']} rejected={c['rx_rejected']}"
             + (
@@ -200,6 +203,10 @@ class Simulator:
             thrusts=v.thrusts.copy(),
             counters=core.counters.as_dict(),
             overruns=self.overruns,
+            autopilot=ap.snapshot_extra() if hasattr(ap, "snapshot_extra") else {},
+            crash=None if v.crash is None else v.crash.as_dict(),
+            battery={"voltage": v.battery_voltage, "current": v.battery_current, "remaining": v.battery_remaining,
+                     "consumed_mah": v.battery_consumed_mah},
             contact_wrench=v.contact_wrench.copy(),
             in_contact=v.in_contact,
             external_wrench=v.external_wrench.copy(),

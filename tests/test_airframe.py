@@ -10,6 +10,8 @@ from hexa_offboard import cli
 from hexa_offboard.airframe import (
     FLU_TO_FRD,
     Airframe,
+    InertiaWarning,
+    inertia_violation,
     load_airframe,
     paper_hexarotor,
     tilted_hexagon_rotors,
@@ -158,8 +160,9 @@ def test_missing_airframe_file_is_a_config_error(tmp_path, capsys):
 
 def test_realistic_airframe_hovers_at_every_orientation_with_margin():
     """Hovering at attitude R needs the body force m g (R^T up) at zero torque, i.e. every body
-    direction d: lambda = M^-1 [0; m g d]. |lambda_k| is largest for d along row k of M^-1[:, 3:],
-    where it equals m g |row k|; the margin is the thrust limit over the largest of these."""
+    direction d: lambda = M^-1 [0; m g d]. lambda_k is largest (most negative) for d along (against)
+    row k of M^-1[:, 3:], where it equals +m g |row k| (-m g |row k|); the margin is the thrust
+    limit of that sign over the largest of these (reverse thrust is the weaker here)."""
     from hexa_offboard.design import airframe_report
 
     af = load_airframe(os.path.join(CONFIG, "tilted_hex_1p5kg.yaml"))
@@ -168,18 +171,20 @@ def test_realistic_airframe_hovers_at_every_orientation_with_margin():
     B = np.linalg.inv(af.effectiveness)[:, 3:]
     worst = []
     for k in range(6):
-        d = B[k] / np.linalg.norm(B[k])
-        lam = B @ (weight * d)
-        assert np.allclose(af.effectiveness @ lam, np.concatenate([np.zeros(3), weight * d]))
-        worst.append(np.max(np.abs(lam) / af.thrust_max))
+        for sign in (1.0, -1.0):
+            d = sign * B[k] / np.linalg.norm(B[k])
+            lam = B @ (weight * d)
+            assert np.allclose(af.effectiveness @ lam, np.concatenate([np.zeros(3), weight * d]))
+            worst.append(np.max(np.where(lam > 0, lam / af.thrust_max, lam / af.thrust_min)))
     margin = 1.0 / max(worst)
-    assert margin > 1.3
+    assert margin > 1.2
     assert airframe_report(af).hover_margin == pytest.approx(margin, rel=1e-9)
     # Any other orientation needs less of the worst rotor.
     rng = np.random.default_rng(0)
     d = rng.normal(size=(500, 3))
     d /= np.linalg.norm(d, axis=1, keepdims=True)
-    assert np.max(np.abs(d @ (weight * B.T)) / af.thrust_max) <= max(worst) + 1e-12
+    lam = d @ (weight * B.T)
+    assert np.max(np.where(lam > 0, lam / af.thrust_max, lam / af.thrust_min)) <= max(worst) + 1e-12
 
 
 def test_paper_config_matches_the_parametrisation():
@@ -198,3 +203,35 @@ def test_misspelt_required_key_is_pointed_out(tmp_path):
     with pytest.raises(ConfigError) as exc:
         load_airframe(str(path))
     assert exc.value.key == "mass" and "'mas'" in str(exc.value)
+
+
+# ------------------------------------------------------------------ physical inertia (issue 14)
+
+PAPER_YAML = os.path.join(CONFIG, "paper_hexarotor.yaml")
+
+
+def test_inertia_triangle_inequality():
+    assert inertia_violation(np.diag([0.021, 0.021, 0.038])) is None
+    assert inertia_violation(np.diag([0.02, 0.02, 0.04])) is None  # a flat plate: equality
+    assert "0.5 + 0.5 >= 2" in inertia_violation(np.diag([0.5, 0.5, 2.0]))
+    # rotated: the principal moments count, not the diagonal
+    c, s = math.cos(0.3), math.sin(0.3)
+    Q = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]]) @ np.array([[1, 0, 0], [0, c, -s], [0, s, c]])
+    assert inertia_violation(Q @ np.diag([0.5, 0.5, 2.0]) @ Q.T) is not None
+
+
+def test_unphysical_inertia_is_refused_unless_switched_off(tmp_path):
+    import yaml
+
+    with open(PAPER_YAML) as fh:
+        data = yaml.safe_load(fh)
+    del data["inertia_check"]
+    path = tmp_path / "p.yaml"
+    path.write_text(yaml.safe_dump(data))
+    with pytest.raises(ConfigError) as exc:
+        load_airframe(str(path))
+    assert exc.value.key == "inertia" and exc.value.source == str(path)
+    assert "triangle inequality" in exc.value.reason and "inertia_check: off" in exc.value.reason
+    with pytest.warns(InertiaWarning, match="accepted because inertia_check is off"):
+        af = load_airframe(PAPER_YAML)  # the repository's paper airframe says inertia_check: off
+    assert np.allclose(af.inertia, np.diag([0.5, 0.5, 2.0]))

@@ -90,7 +90,7 @@ def test_parameter_file_loads_and_says_why_for_every_line(tmp_path):
     assert params["FRAME_CLASS"] == 16 and params["SCR_ENABLE"] == 1
     assert [params[f"SERVO{i}_FUNCTION"] for i in range(1, 7)] == [33, 34, 35, 36, 37, 38]
     assert (params["SERVO1_MIN"], params["SERVO1_TRIM"], params["SERVO1_MAX"]) == (1000, 1500, 2000)
-    assert params["MOT_THST_EXPO"] == 1.0  # the airframe's signed-square motors
+    assert params["MOT_THST_EXPO"] == 0.65  # a measured table (the A2807's): ArduPilot's default, to be fitted
     assert params["MOT_YAW_HEADROOM"] == 3  # dead band 0.05 -> 0.0025 of thrust
 
 

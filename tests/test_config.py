@@ -289,7 +289,8 @@ def test_machine_config_defaults_and_values_come_from_the_declaration(tmp_path):
                "handshake.retry_s": 0.7, "handshake.timeout_s": 12.0, "handshake.disarm_when_done": False,
                "failsafe.telemetry_timeout_s": 0.6, "failsafe.telemetry_lost_s": 3.0, "failsafe.on_telemetry_loss": "descend",
                "failsafe.on_fc_lost": "descend", "failsafe.on_signal": "stop", "failsafe.land_timeout_s": 40.0,
-               "control.output": "attitude_thrust", "failsafe.handover": "hold", "failsafe.handover_timeout_s": 5.0}
+               "control.output": "attitude_thrust", "failsafe.handover": "hold", "failsafe.handover_timeout_s": 5.0,
+               "failsafe.landed_disarm_wait_s": 2.0, "mission.takeoff.height_m": 2.5}
     assert set(changed) == {p for p, _ in machine_keys}
     data = copy.deepcopy(BASE)
     for path, value in changed.items():
@@ -435,7 +436,12 @@ def test_the_shipped_gains_are_stable_with_margin_at_their_rate():
 
     dep = load_deployment(os.path.join(ROOT, "config", "sitl.yaml"))
     r = check_gains(dep.airframe, dep.control.gains, dep.control.rate_hz)
-    assert r.refusals == [] and r.warnings == [] and max(r.radius.values()) < 0.995
+    assert r.refusals == [] and max(r.radius.values()) < 0.995
+    # kp2 40 (the retune for the simulator's physics: a sagging pack leaves ~4 % of the thrust
+    # short and nothing integrates) asks for the 3.3 N the A2807s spare at zero torque in their
+    # weakest direction (F_min 18.0 N less the 14.7 N weight) at 8.3 cm of position error; kp2
+    # 13.5 did at 25 cm. The check says so, and that is all it says.
+    assert r.warnings == ["kp2 saturates the rotors at an error of 0.0827 m"]
     # the same loop by hand: kp2 13.5, kd 9 on 1.5 kg is 1.5 s^2 + 9 s + 13.5 = 1.5 (s + 3)^2, a
     # double pole at -3 rad/s, so z = e^{-3 T} = 0.98807 at 250 Hz; the hold and the delay move it
     # a little at this rate, and across 1 at 2 Hz

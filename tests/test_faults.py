@@ -70,7 +70,7 @@ def _stamps_in_step(k, slow_hz):
 def test_lockstep_clock_recognises_a_reply_wherever_it_falls_in_the_step(k0, slow_hz, fast_lost):
     """Lost telemetry must not make the clock wait out its timeout on every later tick: a reply
     stamped at the start of its step counts as much as one stamped 3 ms into it."""
-    clock = LockstepClock(STEP)
+    clock = LockstepClock(STEP, step_markers=False)  # the telemetry-stamp rule a simulator without markers gets
     for n, lost in enumerate(fast_lost, start=1):
         clock.on_send()  # our n-th datagram: the simulator handles it in step k0 + n - 1
         assert not clock._caught_up()
@@ -78,6 +78,68 @@ def test_lockstep_clock_recognises_a_reply_wherever_it_falls_in_the_step(k0, slo
         for s in stamps[1:] if lost else stamps:
             clock.observe(s)
             assert clock._caught_up()
+
+
+def _marker_offset(clock):
+    """The simulator's step end of our datagram 0 by the clock's anchor: 0 when it maps right."""
+    t_a, n_a = clock._marker_anchor
+    return round(t_a / STEP) - n_a
+
+
+def test_lockstep_clock_maps_markers_right_however_late_the_first_one_is_read():
+    """If the first marker were taken for our latest datagram and came only after the next send
+    (the first reply's telemetry ended that wait a loop turn ahead of its marker), the clock
+    would count every later marker one datagram early and tick on the previous step's state.
+    The first marker answers our first datagram (the simulator answers each, in order); a marker
+    beyond our latest datagram's step (the simulator stepped for someone else) re-anchors."""
+    clock = LockstepClock(STEP)
+    clock.on_send()
+    clock.on_send()  # the second datagram leaves before the first one's marker is read
+    clock.on_step_marker(1 * STEP)  # answers datagram 1
+    assert _marker_offset(clock) == 0 and not clock._caught_up()
+    clock.on_step_marker(2 * STEP)  # answers datagram 2
+    assert _marker_offset(clock) == 0 and clock._caught_up()
+    for n in range(3, 8):
+        clock.on_send()
+        assert not clock._caught_up(), n  # the previous datagram's marker is not this one's
+        clock.on_step_marker(n * STEP)
+        assert clock._caught_up(), n
+    clock.on_send()
+    clock.on_step_marker(6 * STEP)  # a late duplicate of an earlier step moves nothing
+    assert _marker_offset(clock) == 0 and not clock._caught_up()
+    clock.on_step_marker(10 * STEP)  # someone else's datagrams stepped the simulator: re-anchored
+    assert _marker_offset(clock) == 10 - 8 and clock._caught_up()
+    clock.on_send()
+    assert not clock._caught_up()
+
+
+def test_lockstep_clock_waits_for_the_first_marker_behind_the_first_telemetry():
+    """The first reply's telemetry alone does not end the first wait while the simulator sends
+    step markers: the marker that follows it anchors on the datagram it answers. Without markers
+    the clock waits once, then goes by the telemetry stamps alone."""
+
+    async def first_tick(send_marker):
+        clock = LockstepClock(STEP)
+        clock.MARKER_TIMEOUT_S = 30.0 if send_marker else 0.01  # the marker comes by loop turns, not time
+        clock.on_send()
+        loop = asyncio.get_running_loop()
+        loop.call_soon(clock.observe, 0.0)  # the reply's telemetry, stamped in step 0
+
+        def later(turns):  # its marker 20 loop turns behind it
+            loop.call_soon(later, turns - 1) if turns else clock.on_step_marker(STEP)
+
+        if send_marker:
+            loop.call_soon(later, 20)
+        await clock.wait_until(STEP)
+        return clock, clock._marker_anchor  # as the first tick finds it
+
+    with_markers, anchor = asyncio.run(first_tick(True))
+    assert anchor == (STEP, 1) and not with_markers._markers_absent
+    without, anchor = asyncio.run(first_tick(False))
+    assert anchor is None and without._markers_absent
+    without.on_send()
+    without.observe(STEP)  # step 1's stamp: the stamps' rule, no further marker wait
+    assert without._caught_up()
 
 
 # ---------------------------------------------------------------------------- shared pieces
@@ -201,24 +263,28 @@ def test_20_percent_loss_each_way_keeps_flying_with_bounded_tracking(tmp_path):
     assert 0.15 < c["rx_lost"] / c["rx_datagrams"] < 0.25 and 0.15 < c["tx_lost"] / (c["tx_lost"] + c["tx_datagrams"]) < 0.25
     m = flight_metrics(log)
     assert m["tracked_ticks"] > 2.5 / STEP and m["saturated_fraction"] == 0.0
-    assert m["position_rms_m"] < 0.05 and m["max_position_error_m"] < 0.10 and m["attitude_rms_deg"] < 2.0
+    # (attitude: ~2 deg RMS without loss too, the rotors' unmodelled damping: see test_sitl.py)
+    assert m["position_rms_m"] < 0.05 and m["max_position_error_m"] < 0.10 and m["attitude_rms_deg"] < 3.0
 
 
 def test_20_ms_latency_with_jitter_keeps_flying(tmp_path):
     faults = {"seed": 11, "rx": {"latency": 0.02, "jitter": 0.01}, "tx": {"latency": 0.02, "jitter": 0.01}}
     with simulator(faults=faults) as sim:
         port = sim.addresses["companion"][1]
-        # 40-60 ms round trip on the paper's tumbling reference: the attitude error peaks at 25 deg
-        # (lockstep with step markers repeats it exactly), inside the verdict's default 30
-        data = deployment_dict(f"udpout:127.0.0.1:{port}", mission=PAPER)
+        # 40-60 ms round trip on the paper's tumbling reference: the attitude error peaked at
+        # 25.1 deg on main's ideal physics; on top of the A2807's 50 ms rotor lag it peaks at
+        # 38.8 deg (lockstep with step markers repeats it exactly), so it is judged at 60
+        data = deployment_dict(f"udpout:127.0.0.1:{port}", mission=PAPER, verdict={"max_attitude_error_deg": 60.0})
         service, code, _ = fly(tmp_path, data)
         settled(sim)
     assert code == 0 and service.machine.mode == Mode.DONE, (service.machine.reason, service.summary_data["verdict"])
     log = checked_log(service, code)
     m = flight_metrics(log)
-    # 40-60 ms round trip: the error grows (about 3x the loss-free flight) but stays bounded
+    # 40-60 ms round trip: the error grows but stays bounded. On top
+    # of the A2807's ~50 ms rotor lag (sim/physics) the attitude loop has little phase margin left:
+    # 4-7 deg RMS from run to run here (2 deg with a 20 ms motor); a diverging loop gives 30+.
     assert m["tracked_ticks"] > 2.5 / STEP
-    assert m["position_rms_m"] < 0.15 and m["max_position_error_m"] < 0.30 and m["attitude_rms_deg"] < 4.0
+    assert m["position_rms_m"] < 0.15 and m["max_position_error_m"] < 0.30 and m["attitude_rms_deg"] < 10.0
 
 
 def test_telemetry_dropouts_ride_through_0_3_s_and_fail_safe_after_3_s(tmp_path):
@@ -333,9 +399,12 @@ def test_impulse_disturbance_is_recovered(tmp_path):
     fc_t = log["fc_time_s"]
     before, hit, recovered = hover & (fc_t < t_hit), hover & (fc_t >= t_hit), hover & (fc_t >= t_hit + 2.0)
     assert before.any() and hit.any() and recovered.any()
-    assert np.nanmax(log["pos_err_m"][before]) < 0.005
-    assert np.nanmax(log["pos_err_m"][hit]) > 0.03 and np.nanmax(log["att_err_deg"][hit]) > 1.0  # it hit
-    assert np.nanmax(log["pos_err_m"][recovered]) < 0.01 and np.nanmax(log["att_err_deg"][recovered]) < 0.2  # and passed
+    # Hovering, the battery's sag leaves ~4 % of the thrust short (sim/physics) and nothing in the
+    # controller integrates: a steady altitude offset of about 0.04 m g / kp2 = 1.5 cm, which the
+    # kick must leave as it found it.
+    assert np.nanmax(log["pos_err_m"][before]) < 0.03
+    assert np.nanmax(log["pos_err_m"][hit]) > 0.04 and np.nanmax(log["att_err_deg"][hit]) > 1.0  # it hit
+    assert np.nanmax(log["pos_err_m"][recovered]) < 0.02 and np.nanmax(log["att_err_deg"][recovered]) < 0.2  # and passed
     assert np.linalg.norm(truth.position[:2]) < 0.02
 
 
@@ -375,7 +444,10 @@ def test_simulator_restart_mid_flight_is_a_reboot_and_nothing_is_sent_to_the_new
     FC_LOST, before its heartbeat could say "disarmed": no command goes to the new one."""
     sims = [SimulatorThread(loopback_config(None, lockstep_step=STEP, streams=FAST_STREAMS, autopilot="px4-1.13")).start()]
     port = sims[0].addresses["companion"][1]  # the restarted one binds the port the first one held
-    links = {"companion": {"bind": f"127.0.0.1:{port}"}, "gcs": {"bind": "127.0.0.1:0"}}
+    # partner: last: the client that moves the new simulator's lockstep time while it boots
+    # (tick_simulator) talks to it first; a real rebooted PX4 would take the service, which keeps
+    # sending, as its first sender
+    links = {"companion": {"bind": f"127.0.0.1:{port}", "partner": "last"}, "gcs": {"bind": "127.0.0.1:0"}}
     cfg = loopback_config(None, lockstep_step=STEP, links=links, streams=FAST_STREAMS, autopilot="px4-1.13")
     marks = {}
 
@@ -424,7 +496,11 @@ def test_service_killed_in_flight_then_restarted(tmp_path):
     then does the handshake and flies its mission again from where the vehicle stands."""
     mission = {"takeoff": {"height_m": 2.0, "duration_s": 2.0}, "trajectory": {"type": "hover", "duration_s": 0.5}, "land": HOVER["land"]}
     params = {"COM_DISARM_LAND": 0.5, **PX4_1_14["params"]}
-    with simulator(autopilot="px4-1.14", params=params) as sim:
+    # The restarted service sends from a new port: PX4 would keep answering the first one
+    # (mavlink_receiver.cpp), so a real set-up restarts on a fixed port (PX4 SITL's 14540);
+    # here the link follows its latest sender instead (links.companion.partner: last).
+    links = {"companion": {"bind": "127.0.0.1:0", "partner": "last"}, "gcs": {"bind": "127.0.0.1:0"}}
+    with simulator(autopilot="px4-1.14", params=params, links=links) as sim:
         port = sim.addresses["companion"][1]
         path = write_deployment(tmp_path, deployment_dict("udpout:127.0.0.1:9", mission=mission, control=ATTITUDE_THRUST))
         first = _run_command(path, port, str(tmp_path / "logs"))
@@ -567,7 +643,12 @@ def test_a_flood_of_bad_datagrams_into_the_service_changes_nothing_in_flight(tmp
     calm_rx, calm_rejected = calm.summary_data["rx"], calm.summary_data["telemetry_rejected"]
     for kind in ("garbage", "bad_crc", "truncated", "unknown_id"):
         assert rx[kind] - calm_rx[kind] == want[kind], kind
-    assert rejected["foreign"] - calm_rejected["foreign"] == want["foreign"]
+    # other systems' frames: dropped by the kernel's socket filter once the flight controller is
+    # pinned (link kernel_drops; nothing else overflows here), by the receive path's header
+    # pre-filter (rx "foreign") or the decoder before that
+    link, calm_link = flooded.summary_data["link"], calm.summary_data["link"]
+    foreign = rejected["foreign"] + rx["foreign"] + link["kernel_drops"]
+    assert foreign - calm_rejected["foreign"] - calm_rx["foreign"] - calm_link["kernel_drops"] == want["foreign"]
     assert rejected["nonfinite"] - calm_rejected["nonfinite"] == want["nonfinite"]
     assert rx["handler_errors"] == rx["parser_errors"] == 0
     # the stranger's datagrams never reached the service (its UDP socket is connected to the FC's address)

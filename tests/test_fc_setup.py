@@ -50,9 +50,13 @@ def test_values_follow_the_airframe_and_the_conventions(dep):
         np.testing.assert_allclose([v[f"CA_ROTOR{i}_{k}"][0] for k in ("AX", "AY", "AZ")], rot.axis, atol=1e-8)
         np.testing.assert_allclose([v[f"CA_ROTOR{i}_{k}"][0] for k in ("PX", "PY", "PZ")], rot.position, atol=1e-8)
     assert v["CA_R_REV"] == (63, 6)  # six reversible motors
-    assert v["COM_OF_LOSS_T"] == (0.5, 9) and v["COM_OBL_RC_ACT"] == (4, 6) and v["THR_MDL_FAC"] == (1.0, 9)
+    assert v["COM_OF_LOSS_T"] == (0.5, 9) and v["COM_OBL_RC_ACT"] == (4, 6)
+    # the A2807 table is nearly linear in the command: PX4's curve fitted close to its linear end
+    assert v["THR_MDL_FAC"][1] == 9 and 0.0 <= v["THR_MDL_FAC"][0] < 0.15
     assert v["MAV_TYPE"] == (13, 6) and v["MAV_1_MODE"] == (2, 6)
-    assert v["MPC_THR_HOVER"][0] == pytest.approx(af.mass * 9.81 * 0.0196418, rel=1e-3)
+    # PX4's z scale is 0.0196418 per newton of CA_ROTORn_CT = 12 N for this geometry, so it goes as 1 / CT
+    ct = af.rotors[0].thrust_max
+    assert v["MPC_THR_HOVER"][0] == pytest.approx(af.mass * 9.81 * 0.0196418 * 12.0 / ct, rel=1e-3)
     # one comment line above every value, in both formats
     lines = files["px4.params"].splitlines()
     for k, line in enumerate(lines):
@@ -72,7 +76,7 @@ def test_both_formats_read_back_to_the_same_values(dep, tmp_path):
 
 def test_warnings_where_the_airframe_cannot_be_expressed(dep):
     af = dep.airframe
-    rotors = tuple(dataclasses.replace(r, thrust_min=-6.0) for r in af.rotors) * 3  # 18 rotors, half reverse thrust
+    rotors = tuple(dataclasses.replace(r, thrust_min=-6.0, thrust_max=12.0) for r in af.rotors) * 3  # 18 rotors, half reverse thrust
     big = Airframe("big", af.mass, af.inertia, rotors, motor_config={"model": "signed_square"})
     warnings = []
     params = fc_px4.airframe_parameters(big, warnings)
@@ -92,6 +96,20 @@ def test_the_command_writes_the_files_and_refuses_an_unknown_flight_controller(t
     assert "wired to the companion's /dev/ttyUSB0" in (tmp_path / "out" / "px4.params").read_text()
     assert cli.main(["fc-setup", "--fc", "betaflight", "--config", cfg]) == 2
     assert "unknown flight controller 'betaflight' (known: px4" in capsys.readouterr().err
+
+
+def test_the_command_writes_the_ardupilot_files(tmp_path, capsys):
+    """`fc-setup --fc ardupilot` from the command line: the SD card's scripts and the parameter
+    file (their content: tests/test_ardupilot_frame.py, test_ardupilot_bridge.py)."""
+    cfg = write_deployment(tmp_path, deployment_dict("/dev/ttyUSB0,921600"))
+    out = tmp_path / "sd"
+    assert cli.main(["fc-setup", "--fc", "ardupilot", "--config", cfg, "--out", str(out)]) == 0
+    assert "wrote" in capsys.readouterr().out
+    assert sorted(os.listdir(out)) == ["hexa_offboard.param", "scripts"]
+    assert sorted(os.listdir(out / "scripts")) == ["hexa_6dof_frame.lua", "hexa_offboard_bridge.lua"]
+    assert "FRAME_CLASS,16" in (out / "hexa_offboard.param").read_text()
+    assert cli.main(["fc-setup", "--fc", "betaflight", "--config", cfg]) == 2
+    assert "(known: px4, ardupilot)" in capsys.readouterr().err
 
 
 def test_the_simulator_reads_the_file_and_refuses_a_typo(dep, tmp_path):
@@ -127,12 +145,21 @@ def test_sim_command_line_picks_the_profile_and_the_file(dep, tmp_path):
     with pytest.raises(ConfigError, match="COM_OBL_ACT"):  # a 1.13 parameter in a file run as 1.14
         sim_yaml.write_text(f"airframe: {AIRFRAME}\nsimulator: {{autopilot: px4-1.13, params: {{COM_OBL_ACT: 1}}}}\n")
         build_config(parser.parse_args(["--config", str(sim_yaml), "--fc", "px4-1.14"]))
+    # --fc ardupilot without --config: config/sitl.yaml's PX4 parameters would be refused, so the
+    # bundled config/ardupilot_sitl.yaml is flown; a --config given is kept
+    cfg = build_config(parser.parse_args(["--fc", "ardupilot"]))
+    assert cfg.autopilot == "ardupilot" and cfg.params["FS_THR_ENABLE"] == 0
+    mine = tmp_path / "mine.yaml"  # a PX4 deployment of the user's own, run as ardupilot: refused
+    mine.write_text(f"airframe: {AIRFRAME}\nsimulator: {{params: {{COM_OBL_RC_ACT: 4}}}}\n")
+    with pytest.raises(ConfigError, match="COM_OBL_RC_ACT"):
+        build_config(parser.parse_args(["--config", str(mine), "--fc", "ardupilot"]))
 
 
 def test_a_measured_thrust_table_gets_a_fitted_thr_mdl_fac():
     af = load_airframe(AIRFRAME)
     table = [[-1.0, -12.0], [0.0, 0.0], [0.5, 4.5], [1.0, 12.0]]  # between linear and square
-    af = dataclasses.replace(af, motor_config={"model": "table", "table": table})
+    rotors = tuple(dataclasses.replace(r, thrust_min=-12.0, thrust_max=12.0) for r in af.rotors)
+    af = dataclasses.replace(af, rotors=rotors, motor_config={"model": "table", "table": table})
     warnings = []
     f = fc_px4.airframe_parameters(af, warnings)["THR_MDL_FAC"]
     assert 0.0 < f < 1.0 and any("least-squares fit" in w for w in warnings)

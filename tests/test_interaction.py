@@ -308,7 +308,7 @@ def _vehicle_at(airframe, p, R=None, v_world=(0.0, 0.0, 0.0), omega=(0.0, 0.0, 0
 
     if surfaces is None:
         surfaces = (Surface("wall", (1.0, 0.0, -1.5), tuple(N_WALL.tolist()), 500.0, 25.0, 0.3),)
-    veh = Vehicle(airframe, 0.0, 0.6, events, surfaces, tip)
+    veh = Vehicle(airframe, 0.0, 0.6, events, surfaces=surfaces, tool_tip=tip)
     R = np.eye(3) if R is None else R
     veh.x = (*R.ravel().tolist(), *p, *omega, *(R.T @ np.array(v_world)).tolist())
     veh.landed = False
@@ -326,6 +326,28 @@ def test_a_penetrating_tip_is_pushed_out_along_the_normal_with_the_spring_force_
     assert np.allclose(F_world, 500.0 * d * N_WALL, atol=1e-9)  # k d, at rest: no damping, no friction
     assert np.allclose(veh.contact_wrench[:3], np.cross(tip, veh.contact_wrench[3:]), atol=1e-12)
     assert veh.in_contact and np.allclose(veh.external_wrench, veh.contact_wrench)
+
+
+def test_with_the_full_physics_the_external_wrench_is_the_contact_and_not_the_rotors_aerodynamics(airframe):
+    """On the airframe's whole physics (rotor lag on speed, inflow, rotor and body drag, rotor
+    inertia, the battery), moving and with the rotors turning: the contact is added to the
+    rotors' wrench, and external_wrench is the contact alone (drag and inflow are the rotors'
+    and the body's own, not an external force the observer is judged against)."""
+    from sim.config import Surface
+
+    physics = config_from_data({"airframe": AIRFRAME}, "test", ROOT).physics
+    assert physics.rotor_drag and physics.body_drag and physics.inflow and physics.battery
+    R = rot_y(math.radians(-30))
+    tip = np.array([0.45, 0.0, 0.0])
+    p_tip = np.array([1.0, 0.0, -1.5]) - 0.004 * N_WALL
+    wall = (Surface("wall", (1.0, 0.0, -1.5), tuple(N_WALL.tolist()), 500.0, 25.0, 0.3),)
+    veh = Vehicle(airframe, 0.05, 0.6, (), physics, surfaces=wall, tool_tip=tuple(tip))
+    veh.x = (*R.ravel().tolist(), *(p_tip - R @ tip).tolist(), 0.1, 0.0, 0.0, *(R.T @ np.array([0.5, 0.2, 0.0])).tolist())
+    veh.landed = False
+    veh.set_commands([0.3] * 6)
+    for _ in range(3):
+        veh.step(0.001)
+        assert veh.in_contact and np.allclose(veh.external_wrench, veh.contact_wrench, atol=1e-12)
 
 
 def test_the_surface_never_pulls_and_friction_opposes_sliding_at_mu_times_the_normal_force(airframe):
@@ -367,7 +389,7 @@ def test_events_add_move_and_remove_surfaces(airframe):
         {"type": "surface_add", "at": 0.02, "name": "floor2", "point": [0, 0, -0.5], "normal": [0, 0, -2], "stiffness": 1000},
         {"type": "surface_remove", "at": 0.03, "name": "wall"},
     ])
-    veh = Vehicle(airframe, 0.0, 0.6, cfg.events, cfg.surfaces, cfg.tool_tip)
+    veh = Vehicle(airframe, 0.0, 0.6, cfg.events, surfaces=cfg.surfaces, tool_tip=cfg.tool_tip)
     veh.x = RigidBodyState.at_rest(p=[0.0, 0.0, -1.5]).flat()
     veh.landed = False
     while veh.time < 0.015:
@@ -413,7 +435,7 @@ def test_the_bundled_contact_deployment_reads_and_its_mission_plans_the_stand_of
     from hexa_offboard.mission import Mission
 
     dep = _contact_deployment(tmp_path, lambda d: None)
-    m = Mission(dep.mission, dep.control.interaction)
+    m = Mission(dep.mission, interaction=dep.control.interaction)
     m.start(0.0, np.eye(4))
     t_contact = dep.mission.takeoff_duration_s + dep.mission.trajectory.transit_s
     assert m.phase(t_contact - 0.1) == "approach" and m.phase(t_contact + 0.1) == "contact"

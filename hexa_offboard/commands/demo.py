@@ -12,7 +12,7 @@ import sys
 import time
 
 from hexa_offboard.childproc import Child
-from hexa_offboard.paths import default_config
+from hexa_offboard.paths import default_config, sitl_config_for
 
 HELP = "fly the default mission against the loopback simulator and report how well it tracked"
 DESCRIPTION = """\
@@ -20,18 +20,21 @@ Start the MAVLink loopback simulator (`python -m sim`) and the offboard service 
 run`) as two processes talking MAVLink 2 over UDP on 127.0.0.1, and let the service do what it
 does on a vehicle: wait for the flight controller, request telemetry rates, stream setpoints,
 switch to OFFBOARD, arm, take off, fly the mission of the deployment (config/sitl.yaml: the
-paper's Section V reference on the 1.5 kg tilted hexarotor), land and disarm. A live status line
-shows the phase, tracking error, loop rate and timing while it flies.
+paper's Section V reference on the 1.5 kg tilted hexarotor, its tumbling scaled to 0.05, as much
+as stock PX4's allocator flies on this airframe's weaker reverse thrust), land and disarm. A live
+status line shows the phase, tracking error, loop rate and timing while it flies.
 
 Then it prints a summary: tracking errors measured after the take-off (RMS and maximum), the
 commands sent, the control rate, tick lateness and state age (median, p99), the fraction of ticks
 with a rotor at its thrust limit, and where the log and the plots are (plots need the `plot`
 extra). --json prints {"ok", "interrupted", "final_mode", "reason", "verdict" (the limits the flight
-broke, in words: docs/service.md `verdict`), "touchdown_speed_m_s", "position_rms_m",
+broke, in words: docs/service.md `verdict`), "crash", "touchdown_speed_m_s", "position_rms_m",
 "attitude_rms_deg", "max_position_error_m", "commands_sent", "control_rate_hz",
 "tick_lateness_p50_us", "tick_lateness_p99_us", "state_age_p50_us", "saturated_fraction", "log"}
 instead (the live status goes to stderr). "ok" is true only for a mission flown, landed and within
-every verdict limit.
+every verdict limit, and never after a crash. "crash" is the simulator's account of one
+(simulator.physics.crash_limits: docs/simulator.md "Physics"), or null: the service cannot know
+that the vehicle broke, its verdict may be clean.
 
 --duration S sets how long the trajectory is flown (default: the YAML's
 mission.trajectory.duration_s, 16 s; take-off and landing add about 15 s). --lockstep runs both
@@ -76,12 +79,13 @@ def add_arguments(p) -> None:
         "--fc", choices=tuple(FC_OUTPUTS), default=None,
         help="the flight controller the simulator behaves like, and the output the service flies it with: "
         "px4-1.14 (attitude + 3-D thrust, from the parameter file fc-setup writes for the airframe; the default), "
-        "px4-1.13 (per-motor #139 through a pass-through mixer: no safe fallback); default: the YAML's simulator.autopilot",
+        "px4-1.13 (per-motor #139 through a pass-through mixer: no safe fallback), ardupilot (per-motor #139 through the "
+        "Lua bridge fc-setup writes, on config/ardupilot_sitl.yaml unless --config is given); default: the YAML's simulator.autopilot",
     )
 
 
 # --fc -> the output that flies it (docs/flight-controllers.md)
-FC_OUTPUTS = {"px4-1.14": "attitude_thrust", "px4-1.13": "motors"}
+FC_OUTPUTS = {"px4-1.14": "attitude_thrust", "px4-1.13": "motors", "ardupilot": "motors"}
 
 
 def _prepare(args):
@@ -94,6 +98,7 @@ def _prepare(args):
     from hexa_offboard.errors import ConfigError
     from hexa_offboard.yamlcheck import load_yaml_file
 
+    args.config = sitl_config_for(getattr(args, "fc", None), args.config)  # --fc ardupilot: config/ardupilot_sitl.yaml
     dep = load_deployment(args.config)
     data = load_yaml_file(args.config)
     if "simulator" not in data:
@@ -125,6 +130,14 @@ def _prepare(args):
 
         px4_setup.write_files(dep, os.path.join(folder, "fc"))
         data["simulator"]["params_file"] = os.path.abspath(os.path.join(folder, "fc", "px4.params"))
+    if fc == "ardupilot" and not data["simulator"].get("params_file"):
+        # the simulated ArduPilot boots from its defaults, loads the parameter file and runs the
+        # scripts from the folder fc-setup writes (the SD card's APM/scripts)
+        from hexa_offboard.fc_setup import ardupilot as ardupilot_setup
+
+        ardupilot_setup.write_files(dep, os.path.join(folder, "fc"))
+        data["simulator"].update(params_file=os.path.abspath(os.path.join(folder, "fc", "hexa_offboard.param")),
+                                 ardupilot_scripts=os.path.abspath(os.path.join(folder, "fc", "scripts")), airframe_params=False)
     path = os.path.join(folder, "deployment.yaml")
     with open(path, "w", encoding="utf-8") as fh:
         fh.write(f"# written by hexa-offboard demo from {os.path.abspath(args.config)}\n")
@@ -198,7 +211,10 @@ def run(args) -> int:
             if child is not None:
                 child.stop()
         signal.signal(signal.SIGINT, previous)
-    return _report(args, code, run_dir, say, folder, interrupted=ctrl_c.count > 0)
+    # The simulator's closing line says whether the vehicle crashed (the service cannot know).
+    line = sim.wait_line(lambda text: text if "crashed at" in text else None, 5.0) if sim is not None else None  # None at its end of output
+    crash = line.split("; ")[-1] if line else None
+    return _report(args, code, run_dir, say, folder, interrupted=ctrl_c.count > 0, crash=crash)
 
 
 class _CtrlC:
@@ -286,7 +302,7 @@ def _follow(service, say, live, tty, timeout, run_dir=None, ctrl_c=None):
     return service.popen.wait(), run_dir
 
 
-def _report(args, code, run_dir, say, folder, interrupted=False) -> int:
+def _report(args, code, run_dir, say, folder, interrupted=False, crash=None) -> int:
     from hexa_offboard.flightlog import flight_metrics, read_flight_log
 
     summary = {}
@@ -302,13 +318,14 @@ def _report(args, code, run_dir, say, folder, interrupted=False) -> int:
     if log_path and os.path.exists(log_path):
         metrics = flight_metrics(read_flight_log(log_path))
     verdict = summary.get("verdict") or {}
-    ok = code == 0 and summary.get("final_mode") == "DONE" and bool(summary.get("ok")) and not interrupted
+    ok = code == 0 and summary.get("final_mode") == "DONE" and bool(summary.get("ok")) and not interrupted and crash is None
     result = {
         "ok": ok,
         "interrupted": interrupted,
         "final_mode": summary.get("final_mode"),
         "reason": summary.get("reason"),
         "verdict": verdict.get("reasons", []),
+        "crash": crash,
         "touchdown_speed_m_s": verdict.get("touchdown_speed_m_s"),
         "position_rms_m": metrics.get("position_rms_m"),
         "attitude_rms_deg": metrics.get("attitude_rms_deg"),
@@ -350,6 +367,8 @@ def _print_summary(r, summary, metrics, plots, folder, say):
         outcome = "landed, but the flight was not ok: " + "; ".join(r["verdict"])
     if r["interrupted"]:
         outcome = f"interrupted by Ctrl-C; the service ended in {summary.get('final_mode', 'no summary')}: {summary.get('reason', '')}"
+    if r["crash"]:
+        outcome = f"the vehicle CRASHED ({r['crash']}); the service saw {summary.get('final_mode', 'no summary')}"
     say(f"hexa-offboard demo: {outcome}")
     say(
         f"  tracking after take-off: position RMS {_fmt(r['position_rms_m'], 100, 1)} cm (max {_fmt(r['max_position_error_m'], 100, 1)} cm), "

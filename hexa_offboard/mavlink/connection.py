@@ -20,6 +20,11 @@ from hexa_offboard.errors import HexaError
 from hexa_offboard.mavlink.endpoint import Endpoint, baud_constant
 
 MAX_PENDING_BYTES = 4096  # stream transports: drop rather than queue more than this
+# UDP receive: datagrams read straight from the socket after the one the event loop delivered
+# (one loop iteration costs several times a datagram's parse); bounded so that a flood cannot
+# hold the loop, and its timers (the control tick), for more than about a millisecond.
+DRAIN_PER_CALLBACK = 16
+MAX_DATAGRAM = 65535
 TCP_RECONNECT_S = 1.0
 
 
@@ -32,6 +37,7 @@ class LinkCounters:
     tx_dropped: int = 0  # could not be sent now (no peer yet, not connected, buffer full)
     tx_errors: int = 0  # the OS refused (e.g. ICMP port unreachable)
     reconnects: int = 0
+    kernel_drops: int = 0  # UDP: datagrams the kernel dropped (socket filter, full buffer); read at close
     last_error: str = field(default="")
 
 
@@ -85,7 +91,9 @@ class _UdpProtocol(asyncio.DatagramProtocol):
         self.link = link
 
     def datagram_received(self, data, addr):
-        self.link._deliver(data, addr)
+        link = self.link
+        link._deliver(data, addr)
+        link.drain(DRAIN_PER_CALLBACK)  # what queued behind it, in this callback: no loop turn each
 
     def error_received(self, exc):
         self.link.counters.tx_errors += 1
@@ -96,6 +104,7 @@ class UdpLink(Link):
     def __init__(self, endpoint, on_data):
         super().__init__(endpoint, on_data)
         self.transport = None
+        self._rx = None
         self.peer = None if endpoint.kind == "udpin" else (endpoint.host, endpoint.port)
         self.pinned = endpoint.kind != "udpin"
 
@@ -107,7 +116,38 @@ class UdpLink(Link):
         else:
             kw = {"remote_addr": (ep.host, ep.port)}
         self.transport, _ = await loop.create_datagram_endpoint(lambda: _UdpProtocol(self), **kw)
+        sock = self.transport.get_extra_info("socket")
+        try:  # a socket object of our own on the same file (uvloop's is a stand-in without recv)
+            self._rx = socket.fromfd(sock.fileno(), sock.family, socket.SOCK_DGRAM)
+            self._rx.setblocking(False)
+        except (OSError, AttributeError, ValueError):
+            self._rx = None
         return self
+
+    def drain(self, limit: int, until: float | None = None) -> int:
+        """Read and deliver up to `limit` datagrams waiting in the socket (stopping early once
+        time.monotonic() passes `until`); returns how many. The service's fine wait and the
+        receive callback call it, so a burst is read in one go and the tick never waits behind
+        a loop iteration per datagram."""
+        rx = self._rx
+        if rx is None or self.closed:
+            return 0
+        n = 0
+        deliver, recvfrom, clock = self._deliver, rx.recvfrom, time.monotonic
+        while n < limit:
+            try:
+                data, addr = recvfrom(MAX_DATAGRAM)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError as exc:  # e.g. ICMP port unreachable reported on a connected socket
+                self.counters.tx_errors += 1
+                self.counters.last_error = str(exc)
+                break
+            n += 1
+            deliver(data, addr)
+            if until is not None and clock() >= until:
+                break
+        return n
 
     @property
     def local_address(self):
@@ -135,6 +175,22 @@ class UdpLink(Link):
             dup.close()
         return f"socket connected to {self.peer[0]}:{self.peer[1]}: datagrams from elsewhere are dropped by the kernel"
 
+    def filter_ids(self, system_id: int, component_id: int) -> str:
+        """Have the kernel drop datagrams whose first frame is a MAVLink 2 frame of another system
+        or component (a classic BPF socket filter, Linux): a flood of them from the flight
+        controller's own address (a router multiplexing vehicles) then never takes receive
+        buffer space from the flight controller's packets, nor wakes the service. A datagram
+        holding more than one frame is let through whole (the fast path's header pre-filter
+        sorts it out), and so is anything that is not MAVLink 2. Returns what was done."""
+        sock = self._rx
+        if sock is None:
+            return "no socket filter (no socket)"
+        try:
+            attach_id_filter(sock, system_id, component_id)
+        except (OSError, AttributeError, ValueError) as exc:
+            return f"no socket filter ({exc})"
+        return f"kernel filter: MAVLink 2 datagrams of other systems than {system_id}/{component_id} dropped"
+
     def send(self, data):
         c = self.counters
         if self.transport is None or self.closed or self.peer is None:
@@ -151,10 +207,60 @@ class UdpLink(Link):
         c.tx_bytes += len(data)
         return True
 
+    def kernel_drops(self) -> int | None:
+        """The socket's drop count (Linux SO_MEMINFO: the id filter's and a full buffer's)."""
+        if self._rx is None:
+            return None
+        try:
+            raw = self._rx.getsockopt(socket.SOL_SOCKET, SO_MEMINFO, 4 * 16)
+        except OSError:
+            return None
+        return int.from_bytes(raw[4 * SK_MEMINFO_DROPS : 4 * SK_MEMINFO_DROPS + 4], "little") if len(raw) >= 4 * (SK_MEMINFO_DROPS + 1) else None
+
     def close(self):
+        drops = self.kernel_drops()
+        if drops is not None:
+            self.counters.kernel_drops = drops
         super().close()
+        if self._rx is not None:
+            self._rx.close()
+            self._rx = None
         if self.transport is not None:
             self.transport.close()
+
+
+SO_ATTACH_FILTER = 26  # Linux
+SO_MEMINFO, SK_MEMINFO_DROPS = 55, 8  # Linux: the socket's memory counters, the 9th is drops
+UDP_HEADER = 8  # a UDP socket's filter sees the UDP header, then the payload
+
+
+def id_filter_program(system_id: int, component_id: int) -> list[tuple[int, int, int, int]]:
+    """The classic BPF program of UdpLink.filter_ids as (code, jt, jf, k): accept a datagram too
+    short to hold the ids (the receive path counts it), one that does not start with 0xFD, a
+    frame of `system_id`/`component_id`, or a datagram longer than its first frame; drop the rest."""
+    ldb, jeq, jgt_k, jgt_x, and_k, add_k, tax, ld_len, ja, ret = 0x30, 0x15, 0x25, 0x2D, 0x54, 0x04, 0x07, 0x80, 0x05, 0x06
+    u = UDP_HEADER
+    return [
+        (ld_len, 0, 0, 0), (jgt_k, 0, 17, u + 6),             # 0-1   no component id byte: accept
+        (ldb, 0, 0, u + 0), (jeq, 0, 15, 0xFD),               # 2-3   not MAVLink 2: accept
+        (ldb, 0, 0, u + 5), (jeq, 0, 2, system_id),           # 4-5   system id
+        (ldb, 0, 0, u + 6), (jeq, 11, 0, component_id),       # 6-7   component id: ours, accept
+        (ldb, 0, 0, u + 2), (and_k, 0, 0, 1), (jeq, 0, 3, 0),  # 8-10  signed?
+        (ldb, 0, 0, u + 1), (add_k, 0, 0, u + 12), (ja, 0, 0, 2),       # 11-13 first frame's end
+        (ldb, 0, 0, u + 1), (add_k, 0, 0, u + 12 + 13),                 # 14-15 (signed)
+        (tax, 0, 0, 0), (ld_len, 0, 0, 0), (jgt_x, 0, 1, 0),  # 16-18 more than one frame: accept
+        (ret, 0, 0, 0xFFFFFFFF), (ret, 0, 0, 0),               # 19 accept, 20 drop
+    ]  # fmt: skip
+
+
+def attach_id_filter(sock, system_id: int, component_id: int) -> None:
+    import ctypes
+    import struct as _struct
+
+    prog = id_filter_program(system_id, component_id)
+    insns = ctypes.create_string_buffer(b"".join(_struct.pack("HBBI", *i) for i in prog))
+    fprog = _struct.pack("HL", len(prog), ctypes.addressof(insns))
+    sock.setsockopt(socket.SOL_SOCKET, SO_ATTACH_FILTER, fprog)
 
 
 # ----------------------------------------------------------------------------------- TCP
