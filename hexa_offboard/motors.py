@@ -19,6 +19,7 @@ The output stage never emits NaN or Inf: a non-finite thrust becomes command 0 a
 
 from __future__ import annotations
 
+import bisect
 import math
 
 import numpy as np
@@ -42,6 +43,7 @@ class MotorMap:
             tab = np.asarray(table, dtype=float)
             self._cmd, self._thr = tab[:, 0].copy(), tab[:, 1].copy()
             self._scale = np.ones(self.n_rotors) if thrust_scale is None else np.asarray(thrust_scale, dtype=float).copy()
+            self._cmd_l, self._thr_l, self._scale_l = self._cmd.tolist(), self._thr.tolist(), self._scale.tolist()
         # Python-float copies for the scalar hot path (small numpy ops cost ~1 us each here).
         self._tmax = self.thrust_max.tolist()
         self._tneg = (-self.thrust_min).tolist()
@@ -152,7 +154,9 @@ class MotorMap:
         return np.where(sq >= 0.0, self.thrust_max * sq, -self.thrust_min * sq)
 
     def command_to_thrust_list(self, commands) -> list:
-        """command_to_thrust for the signed-square model as Python floats (scalar: ~5x faster here)."""
+        """command_to_thrust as Python floats (scalar: ~5x faster here than numpy at six rotors)."""
+        if self.model == "table":
+            return self._table_command_to_thrust_list(commands)
         out = []
         db = self.dead_band
         for i, c in enumerate(commands):
@@ -165,6 +169,30 @@ class MotorMap:
                     out.append(-self._tneg[i] * (u * u if u > -1.0 else 1.0))
                     continue
             out.append(0.0)
+        return out
+
+
+    def _table_command_to_thrust_list(self, commands) -> list:
+        """np.interp over the table per rotor in floats (the service's observer, every tick)."""
+        cmd, thr, db = self._cmd_l, self._thr_l, self.dead_band
+        lo, hi = self.thrust_min.tolist(), self._tmax
+        out = []
+        for i, c in enumerate(commands):
+            u = float(c) * self._sg[i]
+            if u != u or -db < u < db:  # NaN (a motor stop) or inside the dead band
+                out.append(0.0)
+                continue
+            u = -1.0 if u < -1.0 else (1.0 if u > 1.0 else u)
+            k = bisect.bisect_right(cmd, u)
+            if k == 0:
+                t = thr[0]
+            elif k == len(cmd):
+                t = thr[-1]
+            else:
+                a, b = cmd[k - 1], cmd[k]
+                t = thr[k - 1] + (thr[k] - thr[k - 1]) * (u - a) / (b - a)
+            t *= self._scale_l[i]
+            out.append(lo[i] if t < lo[i] else (hi[i] if t > hi[i] else t))
         return out
 
 

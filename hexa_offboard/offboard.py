@@ -309,7 +309,7 @@ class OffboardService:
         self._contact_stats = ContactStats()
         self._last_track_t = None
         mm = getattr(self.output, "motors", None)  # per-motor output: its MotorMap
-        self._sent_thrusts = None if mm is None else (mm.command_to_thrust_list if mm.model == "signed_square" else mm.command_to_thrust)
+        self._sent_thrusts = None if mm is None else mm.command_to_thrust_list
         v = dep.verdict
         self.judge = FlightJudge(Limits(v.max_position_error_m, v.max_attitude_error_deg, v.max_saturated_fraction, v.max_touchdown_speed_m_s))
         link = dep.link

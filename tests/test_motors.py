@@ -44,6 +44,21 @@ def test_realistic_airframe_map_is_the_published_table():
     assert af.thrust_min[0] == pytest.approx(-0.6 * af.thrust_max[0], abs=0.01)
 
 
+def test_table_command_to_thrust_in_floats_is_the_numpy_one():
+    """The scalar path (the service's observer reads the thrust of every command it sends) is
+    np.interp's: spin signs, NaN (a motor stop), commands beyond +-1, the dead band."""
+    af = load_airframe(REAL)
+    mm = MotorMap.from_airframe(af)
+    assert mm.model == "table"
+    rng = np.random.default_rng(3)
+    for _ in range(500):
+        c = rng.uniform(-1.3, 1.3, mm.n_rotors)
+        c[rng.uniform(size=c.size) < 0.15] = np.nan
+        c[rng.uniform(size=c.size) < 0.2] *= 0.06  # around the 0.05 dead band
+        np.testing.assert_allclose(mm.command_to_thrust_list(c.tolist()), mm.command_to_thrust(c), rtol=0, atol=1e-12)
+    assert mm.command_to_thrust_list([0.049] + [0.0] * 5)[0] == 0.0 < mm.command_to_thrust_list([0.051] + [0.0] * 5)[0] * mm.signs[0]
+
+
 def test_signed_square_values_and_round_trip(real):
     mm = MotorMap.from_airframe(real)
     assert mm.model == "signed_square" and mm.dead_band == 0.05
