@@ -71,7 +71,7 @@ SETPOINTS = Group("SetpointsConfig", "setpoints", (
     Key.number("max_rate_deg_s", 60.0, gt=0.0, le=360.0, doc="the reference's angular rate limit"),
     Key.number("max_tilt_deg", 30.0, ge=0.0, le=90.0, doc="attitude setpoints tilted further from level are refused"),
     Key.number("reference_share", 0.5, gt=0.0, lt=1.0, doc="share of the airframe's wrench set the reference may use; the rest is the feedback's"),
-    Key.number("torque_share", 0.2, gt=0.0, lt=1.0, doc="of that, the part for torque (the rest for force): how the bounds are split"),
+    Key.number("torque_share", 0.1, gt=0.0, lt=1.0, doc="of that, the part for torque (the rest for force): how the bounds are split (tilted_hex_1p5kg, margin 1.22, leaves force for its weight below 0.18)"),
     Key.number("telemetry_hz", 50.0, gt=0.0, le=250.0, doc="the vehicle's state (LOCAL_POSITION_NED, ATTITUDE_QUATERNION, HOME_POSITION) sent back to each sender"),
 ), checks=(_check_setpoints,))
 SetpointsConfig = SETPOINTS.record
