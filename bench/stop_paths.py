@@ -186,7 +186,7 @@ def fly_stop_path(path: str, fc: str, config: str, at_s: float) -> dict:
         steps = 0
         while True:
             snap = sim.snapshot()
-            if (snap.landed and not snap.armed) or snap.time >= end:
+            if (snap.landed and not snap.armed) or (snap.crash is not None and not snap.armed) or snap.time >= end:
                 break
             target = snap.time + 9.5 * step
             for _ in range(10):
@@ -209,6 +209,7 @@ def fly_stop_path(path: str, fc: str, config: str, at_s: float) -> dict:
         "landed": bool(final.landed),
         "armed": bool(final.armed),
         "touchdown_speed_m_s": float(final.max_touchdown_speed),
+        "crashed": final.crash is not None,  # the simulator's crash limits (docs/simulator.md)
         "ground_after_s": final.time - stop.time,
         "height_at_stop_m": max(0.0, -float(stop.position[2])),
         "speed_at_stop_m_s": float(np.linalg.norm(stop.velocity)),
@@ -234,6 +235,8 @@ def main(argv=None) -> int:
     print("|---|---|---|---|---|---|---|")
     for r in rows:
         ok = "yes" if r["landed"] and not r["armed"] else ("landed, still armed" if r["landed"] else f"**no** ({AFTER_S:g} s later)")
+        if r["crashed"]:
+            ok = "**crashed**" + ("" if r["armed"] else ", disarmed")
         after = f", {r['ground_after_s']:.1f} s after the stop" if ok == "yes" else ""
         at_stop = "its own landing" if r["path"] == "mission flown" else f"{r['height_at_stop_m']:.2f}, {r['speed_at_stop_m_s']:.2f}"
         ended = r["service_final_mode"] + ("" if r["service_exit_code"] is None else f" (exit {r['service_exit_code']})")
