@@ -174,3 +174,29 @@ def test_a_parameter_file_is_read_as_safely_as_a_yaml(tmp_path):
     (tmp_path / "bad.params").write_text("1\t1\tCA_METHOD\tzero\t6\n")
     with pytest.raises(ConfigError, match="line 1: 'CA_METHOD': 'zero' is not a number"):
         read_params_file(str(tmp_path / "bad.params"))
+
+
+def test_yaw_rate_gain_gives_a_tilted_airframe_the_yaw_loop_gain_of_a_planar_one():
+    """PX4's MC_YAWRATE_P/I (mc_rate_control_params.c) act on the normalised yaw torque, worth
+    1 / max(pinv(B) yaw column) N m (ControlAllocationPseudoInverse.cpp). The tilted hexarotor's
+    r x u makes that ~10 x a planar hexarotor's drag-torque yaw; MC_YAWRATE_K must take the
+    yaw-rate loop (rad/s^2 per rad/s) back to what the defaults give the planar rotor set.
+    Unscaled, the simulated PX4's AUTO.LAND drove a growing ~5 Hz yaw oscillation into the motors
+    (docs/safety.md "Stop paths")."""
+    tilted = load_airframe(os.path.join(ROOT, "config", "airframes", "tilted_hex_1p5kg.yaml"))
+    planar = load_airframe(os.path.join(ROOT, "config", "airframes", "conventional_hex.yaml"))
+
+    def yaw_nm_per_unit(rotors):
+        B = np.zeros((3, len(rotors)))
+        for i, r in enumerate(rotors):  # B's yaw row from first principles: (p x u - km u) CT
+            u = np.array([r["AX"], r["AY"], r["AZ"]]) / math.hypot(r["AX"], r["AY"], r["AZ"])
+            B[:, i] = r["CT"] * (np.cross([r["PX"], r["PY"], r["PZ"]], u) - r["KM"] * u)
+        full = np.vstack([B, fc_px4.effectiveness(rotors)[3:]])
+        return 1.0 / float(np.max(np.linalg.pinv(full)[:, 2]))
+
+    rot = fc_px4.rotor_parameters(tilted)
+    flat = [dict(r, AX=0.0, AY=0.0, AZ=-1.0) for r in rot]
+    k = fc_px4.airframe_parameters(tilted)["MC_YAWRATE_K"]
+    assert yaw_nm_per_unit(rot) > 5.0 * yaw_nm_per_unit(flat)  # the tilt's yaw authority
+    assert k * yaw_nm_per_unit(rot) == pytest.approx(yaw_nm_per_unit(flat), rel=2e-3)
+    assert fc_px4.airframe_parameters(planar)["MC_YAWRATE_K"] == pytest.approx(1.0)  # a planar frame keeps PX4's tune

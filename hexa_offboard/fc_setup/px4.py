@@ -19,7 +19,7 @@ import os
 
 import numpy as np
 
-from hexa_offboard.autopilots.px4 import rotor_parameters, thrust_scale
+from hexa_offboard.autopilots.px4 import effectiveness, rotor_parameters, thrust_scale
 
 MAX_ROTORS = 12  # CA_ROTOR_COUNT's maximum from about v1.14 (8 in v1.13)
 INT_PARAMS = {"CA_AIRFRAME", "CA_ROTOR_COUNT", "CA_R_REV", "CA_METHOD", "COM_OBL_RC_ACT", "NAV_RCL_ACT",
@@ -50,6 +50,27 @@ def _thr_mdl_fac(airframe, warnings) -> tuple:
     f = float(np.clip((a @ (rel - x)) / max(float(a @ a), 1e-12), 0.0, 1.0))
     warnings.append(f"THR_MDL_FAC {f:.2f} is a least-squares fit of the measured thrust table (positive half); PX4's curve is one parameter")
     return f, "fitted to the airframe's measured thrust table"
+
+
+def yaw_rate_gain_scale(rotors) -> tuple:
+    """MC_YAWRATE_K for this geometry: PX4's yaw-rate defaults (MC_YAWRATE_P 0.2, I 0.1,
+    mc_rate_control_params.c) are tuned for a planar multirotor, whose yaw comes from the rotors'
+    drag torque alone; the normalised yaw torque PX4's allocator turns into motor commands is
+    worth 1 / max(pinv(B) yaw column) N m (ControlAllocationPseudoInverse.cpp). A tilted
+    rotor's thrust adds r x u to it (10 x more on the 45 deg hexarotor), so the same gains make a
+    yaw-rate loop ~10 x faster, which the 50 ms rotors and their spin-up reaction torque (about
+    the rotor axis: the drag-torque sense, against the tilt's yaw) drive unstable: a growing
+    ~5 Hz yaw oscillation that, in AUTO.LAND, ends in the motors saturating on yaw and a hard
+    touch-down (docs/safety.md "Stop paths"). K = planar / this, capped at 1, gives PX4's default
+    yaw loop gain back. A multiplier of P, I and D (RateControl), so the tune's shape stays PX4's."""
+    yaw = float(np.max(np.linalg.pinv(effectiveness(rotors))[:, 2]))
+    planar = [dict(r, AX=0.0, AY=0.0, AZ=-1.0) for r in rotors]
+    planar_yaw = float(np.max(np.linalg.pinv(effectiveness(planar))[:, 2]))
+    if not (yaw > 0.0 and planar_yaw > 0.0 and math.isfinite(yaw) and math.isfinite(planar_yaw)):
+        return 1.0, "PX4's default: the yaw authority of this geometry could not be compared with a planar one"
+    k = min(1.0, yaw / planar_yaw)
+    return k, (f"yaw rate gain multiplier: this geometry's normalised yaw torque is worth {1.0 / yaw:.3g} N m, "
+               f"{planar_yaw / yaw:.3g} x a planar rotor set's, for which PX4's MC_YAWRATE_P/I are tuned")
 
 
 def _airframe_lines(airframe, warnings) -> dict:
@@ -88,6 +109,8 @@ def _airframe_lines(airframe, warnings) -> dict:
         warnings.append(f"hover thrust {hover:.3f} is outside PX4's MPC_THR_HOVER range 0.1..0.8; clamped")
     lines["MPC_THR_HOVER"] = (round(min(0.8, max(0.1, hover)), 4),
                               "normalised z thrust that holds m g with PX4's per-axis thrust scale (its failsafe starts from it)")
+    k, why = yaw_rate_gain_scale(rotors)
+    lines["MC_YAWRATE_K"] = (round(k, 4), why)
     mav_type = MAV_TYPES.get(len(rotors), 13)
     if len(rotors) not in MAV_TYPES:
         warnings.append(f"{len(rotors)} rotors has no MAV_TYPE of its own; hexarotor (13) is written")
