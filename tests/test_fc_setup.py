@@ -176,27 +176,31 @@ def test_a_parameter_file_is_read_as_safely_as_a_yaml(tmp_path):
         read_params_file(str(tmp_path / "bad.params"))
 
 
-def test_yaw_rate_gain_gives_a_tilted_airframe_the_yaw_loop_gain_of_a_planar_one():
-    """PX4's MC_YAWRATE_P/I (mc_rate_control_params.c) act on the normalised yaw torque, worth
-    1 / max(pinv(B) yaw column) N m (ControlAllocationPseudoInverse.cpp). The tilted hexarotor's
-    r x u makes that ~10 x a planar hexarotor's drag-torque yaw; MC_YAWRATE_K must take the
-    yaw-rate loop (rad/s^2 per rad/s) back to what the defaults give the planar rotor set.
-    Unscaled, the simulated PX4's AUTO.LAND drove a growing ~5 Hz yaw oscillation into the motors
-    (docs/safety.md "Stop paths")."""
+def test_yaw_rate_gain_caps_a_tilted_airframes_yaw_loop_at_its_roll_loop():
+    """PX4's MC_ROLLRATE_P 0.15 / MC_YAWRATE_P 0.2 (mc_rate_control_params.c) act on normalised
+    torques (ControlAllocationPseudoInverse.cpp: roll by the pinv column's norm over half its
+    non-zero entries, yaw by its largest entry). The tilted hexarotor's r x u makes a unit of yaw
+    ~10 x a flat rotor set's, and unscaled the yaw-rate loop (K P tau / I, 1/s) outran the roll
+    loop and oscillated (docs/safety.md "Stop paths"); MC_YAWRATE_K brings it to the roll loop's,
+    and a planar frame, whose yaw loop is the slower, keeps PX4's 1."""
     tilted = load_airframe(os.path.join(ROOT, "config", "airframes", "tilted_hex_1p5kg.yaml"))
     planar = load_airframe(os.path.join(ROOT, "config", "airframes", "conventional_hex.yaml"))
 
-    def yaw_nm_per_unit(rotors):
-        B = np.zeros((3, len(rotors)))
-        for i, r in enumerate(rotors):  # B's yaw row from first principles: (p x u - km u) CT
+    def loops(af):  # (roll, yaw) loop gains, 1/s, B built here from first principles
+        rot = fc_px4.rotor_parameters(af)
+        B = np.zeros((6, len(rot)))
+        for i, r in enumerate(rot):
             u = np.array([r["AX"], r["AY"], r["AZ"]]) / math.hypot(r["AX"], r["AY"], r["AZ"])
-            B[:, i] = r["CT"] * (np.cross([r["PX"], r["PY"], r["PZ"]], u) - r["KM"] * u)
-        full = np.vstack([B, fc_px4.effectiveness(rotors)[3:]])
-        return 1.0 / float(np.max(np.linalg.pinv(full)[:, 2]))
+            B[:3, i] = r["CT"] * (np.cross([r["PX"], r["PY"], r["PZ"]], u) - r["KM"] * u)
+            B[3:, i] = r["CT"] * u
+        mix = np.linalg.pinv(B)
+        roll = max(np.linalg.norm(mix[:, a]) / math.sqrt(np.count_nonzero(np.abs(mix[:, a]) > 1e-3) / 2.0) for a in (0, 1))
+        yaw = np.max(mix[:, 2])
+        return 0.15 / roll / af.inertia[0][0], 0.2 / yaw / af.inertia[2][2]
 
-    rot = fc_px4.rotor_parameters(tilted)
-    flat = [dict(r, AX=0.0, AY=0.0, AZ=-1.0) for r in rot]
+    roll, yaw = loops(tilted)
+    assert yaw > 1.3 * roll  # PX4's defaults make this frame's yaw loop the faster
     k = fc_px4.airframe_parameters(tilted)["MC_YAWRATE_K"]
-    assert yaw_nm_per_unit(rot) > 5.0 * yaw_nm_per_unit(flat)  # the tilt's yaw authority
-    assert k * yaw_nm_per_unit(rot) == pytest.approx(yaw_nm_per_unit(flat), rel=2e-3)
-    assert fc_px4.airframe_parameters(planar)["MC_YAWRATE_K"] == pytest.approx(1.0)  # a planar frame keeps PX4's tune
+    assert k * yaw == pytest.approx(roll, rel=1e-3)
+    roll, yaw = loops(planar)
+    assert yaw < roll and fc_px4.airframe_parameters(planar)["MC_YAWRATE_K"] == 1.0

@@ -15,7 +15,8 @@ airframe and hands over safely when the companion stops:
              type, one '#' comment line above each value), px4-mavproxy.parm (MAVProxy
              'NAME VALUE'), README.md (every value with its reason, and the warnings):
              CA_AIRFRAME, CA_ROTOR_COUNT, CA_ROTORn_PX/PY/PZ/AX/AY/AZ/CT/KM, CA_R_REV,
-             CA_METHOD 0, THR_MDL_FAC, MPC_THR_HOVER, MAV_TYPE, COM_OF_LOSS_T, COM_OBL_RC_ACT,
+             CA_METHOD 0, THR_MDL_FAC, MPC_THR_HOVER, MC_YAWRATE_K (PX4's yaw-rate tune scaled to
+             the geometry's yaw authority), MAV_TYPE, COM_OF_LOSS_T, COM_OBL_RC_ACT,
              NAV_RCL_ACT, MAV_FWDEXTSP and the companion's MAVLink instance.
 
 Warnings (printed, and written into the files) say where the airframe cannot be expressed

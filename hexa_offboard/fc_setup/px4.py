@@ -33,7 +33,7 @@ OFFBOARD_LOSS_ACTION_LAND = 4
 
 
 def airframe_parameters(airframe, warnings=None) -> dict:
-    """The parameters that describe the airframe itself: CA_*, THR_MDL_FAC, MPC_THR_HOVER, MAV_TYPE."""
+    """The parameters that describe the airframe itself: CA_*, THR_MDL_FAC, MPC_THR_HOVER, MC_YAWRATE_K, MAV_TYPE."""
     return {name: value for name, (value, _) in _airframe_lines(airframe, warnings if warnings is not None else []).items()}
 
 
@@ -52,25 +52,47 @@ def _thr_mdl_fac(airframe, warnings) -> tuple:
     return f, "fitted to the airframe's measured thrust table"
 
 
-def yaw_rate_gain_scale(rotors) -> tuple:
-    """MC_YAWRATE_K for this geometry: PX4's yaw-rate defaults (MC_YAWRATE_P 0.2, I 0.1,
-    mc_rate_control_params.c) are tuned for a planar multirotor, whose yaw comes from the rotors'
-    drag torque alone; the normalised yaw torque PX4's allocator turns into motor commands is
-    worth 1 / max(pinv(B) yaw column) N m (ControlAllocationPseudoInverse.cpp). A tilted
-    rotor's thrust adds r x u to it (10 x more on the 45 deg hexarotor), so the same gains make a
-    yaw-rate loop ~10 x faster, which the 50 ms rotors and their spin-up reaction torque (about
-    the rotor axis: the drag-torque sense, against the tilt's yaw) drive unstable: a growing
-    ~5 Hz yaw oscillation that, in AUTO.LAND, ends in the motors saturating on yaw and a hard
-    touch-down (docs/safety.md "Stop paths"). K = planar / this, capped at 1, gives PX4's default
-    yaw loop gain back. A multiplier of P, I and D (RateControl), so the tune's shape stays PX4's."""
-    yaw = float(np.max(np.linalg.pinv(effectiveness(rotors))[:, 2]))
-    planar = [dict(r, AX=0.0, AY=0.0, AZ=-1.0) for r in rotors]
-    planar_yaw = float(np.max(np.linalg.pinv(effectiveness(planar))[:, 2]))
-    if not (yaw > 0.0 and planar_yaw > 0.0 and math.isfinite(yaw) and math.isfinite(planar_yaw)):
-        return 1.0, "PX4's default: the yaw authority of this geometry could not be compared with a planar one"
-    k = min(1.0, yaw / planar_yaw)
-    return k, (f"yaw rate gain multiplier: this geometry's normalised yaw torque is worth {1.0 / yaw:.3g} N m, "
-               f"{planar_yaw / yaw:.3g} x a planar rotor set's, for which PX4's MC_YAWRATE_P/I are tuned")
+# PX4's rate-loop defaults (src/modules/mc_rate_control/mc_rate_control_params.c): MC_ROLLRATE_P,
+# MC_YAWRATE_P; fc-setup leaves them and scales the yaw loop with MC_YAWRATE_K.
+PX4_ROLLRATE_P = 0.15
+PX4_YAWRATE_P = 0.2
+
+
+def torque_per_unit(rotors) -> tuple:
+    """(roll, yaw) N m of one unit of PX4's normalised torque: ControlAllocationPseudoInverse's
+    normalisation (roll/pitch: the pinv column's norm over half its non-zero entries, the larger of
+    the two; yaw: the column's largest entry), as sim/autopilots/px4_allocation.py follows it."""
+    mix = np.linalg.pinv(effectiveness(rotors))
+    rp = []
+    for axis in (0, 1):
+        col = mix[:, axis]
+        nz = int(np.count_nonzero(np.abs(col) > 1e-3))
+        rp.append(math.sqrt(float(col @ col) / (nz / 2.0)) if nz else 0.0)
+    roll, yaw = max(rp), float(np.max(mix[:, 2]))
+    return (1.0 / roll if roll > 0.0 else 0.0), (1.0 / yaw if yaw > 0.0 else 0.0)
+
+
+def yaw_rate_gain_scale(rotors, inertia) -> tuple:
+    """MC_YAWRATE_K: PX4's yaw-rate defaults are tuned for a planar multirotor, whose yaw comes
+    from the rotors' drag torque alone and is weak; its normalised torque is a physical one that
+    depends on the geometry. On a tilted-rotor frame r x u adds to it (15.7 N m a unit on the
+    45 deg hexarotor against 1.5 flat), and the default gains make a yaw-rate loop faster than
+    PX4's own roll loop on the same vehicle, which the 50 ms rotors and their spin-up reaction
+    torque (about the rotor axis: the drag torque's sense, against the tilt's yaw) drive unstable:
+    a growing ~5 Hz yaw oscillation that in AUTO.LAND ended with the motors saturated on yaw and a
+    1.9 m/s touch-down (docs/safety.md "Stop paths"). K caps the yaw loop gain, K P tau_yaw / Izz
+    (1/s), at the roll loop's, P tau_roll / Ixx, with PX4's default P of each: a multiplier of
+    P, I and D (RateControl), so the tune's shape stays PX4's. 1 (PX4's default) where the yaw
+    loop is the slower, as on a planar frame."""
+    roll_nm, yaw_nm = torque_per_unit(rotors)
+    ixx, izz = float(inertia[0][0]), float(inertia[2][2])
+    if not (roll_nm > 0.0 and yaw_nm > 0.0 and ixx > 0.0 and izz > 0.0):
+        return 1.0, "PX4's default: this geometry's roll and yaw authority could not be compared"
+    roll_loop = PX4_ROLLRATE_P * roll_nm / ixx
+    yaw_loop = PX4_YAWRATE_P * yaw_nm / izz
+    k = min(1.0, roll_loop / yaw_loop)
+    return k, (f"yaw rate gain multiplier: a unit of PX4's yaw torque is {yaw_nm:.3g} N m here, so its default "
+               f"MC_YAWRATE_P makes a {yaw_loop:.3g} 1/s yaw-rate loop; K brings it to the roll loop's {roll_loop:.3g} 1/s")
 
 
 def _airframe_lines(airframe, warnings) -> dict:
@@ -109,7 +131,7 @@ def _airframe_lines(airframe, warnings) -> dict:
         warnings.append(f"hover thrust {hover:.3f} is outside PX4's MPC_THR_HOVER range 0.1..0.8; clamped")
     lines["MPC_THR_HOVER"] = (round(min(0.8, max(0.1, hover)), 4),
                               "normalised z thrust that holds m g with PX4's per-axis thrust scale (its failsafe starts from it)")
-    k, why = yaw_rate_gain_scale(rotors)
+    k, why = yaw_rate_gain_scale(rotors, airframe.inertia)
     lines["MC_YAWRATE_K"] = (round(k, 4), why)
     mav_type = MAV_TYPES.get(len(rotors), 13)
     if len(rotors) not in MAV_TYPES:
