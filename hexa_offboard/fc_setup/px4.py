@@ -19,7 +19,7 @@ import os
 
 import numpy as np
 
-from hexa_offboard.autopilots.px4 import rotor_parameters, thrust_scale
+from hexa_offboard.autopilots.px4 import effectiveness, rotor_parameters, thrust_scale
 
 MAX_ROTORS = 12  # CA_ROTOR_COUNT's maximum from about v1.14 (8 in v1.13)
 INT_PARAMS = {"CA_AIRFRAME", "CA_ROTOR_COUNT", "CA_R_REV", "CA_METHOD", "COM_OBL_RC_ACT", "NAV_RCL_ACT",
@@ -33,7 +33,7 @@ OFFBOARD_LOSS_ACTION_LAND = 4
 
 
 def airframe_parameters(airframe, warnings=None) -> dict:
-    """The parameters that describe the airframe itself: CA_*, THR_MDL_FAC, MPC_THR_HOVER, MAV_TYPE."""
+    """The parameters that describe the airframe itself: CA_*, THR_MDL_FAC, MPC_THR_HOVER, MC_YAWRATE_K, MAV_TYPE."""
     return {name: value for name, (value, _) in _airframe_lines(airframe, warnings if warnings is not None else []).items()}
 
 
@@ -50,6 +50,49 @@ def _thr_mdl_fac(airframe, warnings) -> tuple:
     f = float(np.clip((a @ (rel - x)) / max(float(a @ a), 1e-12), 0.0, 1.0))
     warnings.append(f"THR_MDL_FAC {f:.2f} is a least-squares fit of the measured thrust table (positive half); PX4's curve is one parameter")
     return f, "fitted to the airframe's measured thrust table"
+
+
+# PX4's rate-loop defaults (src/modules/mc_rate_control/mc_rate_control_params.c): MC_ROLLRATE_P,
+# MC_YAWRATE_P; fc-setup leaves them and scales the yaw loop with MC_YAWRATE_K.
+PX4_ROLLRATE_P = 0.15
+PX4_YAWRATE_P = 0.2
+
+
+def torque_per_unit(rotors) -> tuple:
+    """(roll, yaw) N m of one unit of PX4's normalised torque: ControlAllocationPseudoInverse's
+    normalisation (roll/pitch: the pinv column's norm over half its non-zero entries, the larger of
+    the two; yaw: the column's largest entry), as sim/autopilots/px4_allocation.py follows it."""
+    mix = np.linalg.pinv(effectiveness(rotors))
+    rp = []
+    for axis in (0, 1):
+        col = mix[:, axis]
+        nz = int(np.count_nonzero(np.abs(col) > 1e-3))
+        rp.append(math.sqrt(float(col @ col) / (nz / 2.0)) if nz else 0.0)
+    roll, yaw = max(rp), float(np.max(mix[:, 2]))
+    return (1.0 / roll if roll > 0.0 else 0.0), (1.0 / yaw if yaw > 0.0 else 0.0)
+
+
+def yaw_rate_gain_scale(rotors, inertia) -> tuple:
+    """MC_YAWRATE_K: PX4's yaw-rate defaults are tuned for a planar multirotor, whose yaw comes
+    from the rotors' drag torque alone and is weak; its normalised torque is a physical one that
+    depends on the geometry. On a tilted-rotor frame r x u adds to it (15.7 N m a unit on the
+    45 deg hexarotor against 1.5 flat), and the default gains make a yaw-rate loop faster than
+    PX4's own roll loop on the same vehicle, which the 50 ms rotors and their spin-up reaction
+    torque (about the rotor axis: the drag torque's sense, against the tilt's yaw) drive unstable:
+    a growing ~5 Hz yaw oscillation that in AUTO.LAND ended with the motors saturated on yaw and a
+    1.9 m/s touch-down (docs/safety.md "Stop paths"). K caps the yaw loop gain, K P tau_yaw / Izz
+    (1/s), at the roll loop's, P tau_roll / Ixx, with PX4's default P of each: a multiplier of
+    P, I and D (RateControl), so the tune's shape stays PX4's. 1 (PX4's default) where the yaw
+    loop is the slower, as on a planar frame."""
+    roll_nm, yaw_nm = torque_per_unit(rotors)
+    ixx, izz = float(inertia[0][0]), float(inertia[2][2])
+    if not (roll_nm > 0.0 and yaw_nm > 0.0 and ixx > 0.0 and izz > 0.0):
+        return 1.0, "PX4's default: this geometry's roll and yaw authority could not be compared"
+    roll_loop = PX4_ROLLRATE_P * roll_nm / ixx
+    yaw_loop = PX4_YAWRATE_P * yaw_nm / izz
+    k = min(1.0, roll_loop / yaw_loop)
+    return k, (f"yaw rate gain multiplier: a unit of PX4's yaw torque is {yaw_nm:.3g} N m here, so its default "
+               f"MC_YAWRATE_P makes a {yaw_loop:.3g} 1/s yaw-rate loop; K brings it to the roll loop's {roll_loop:.3g} 1/s")
 
 
 def _airframe_lines(airframe, warnings) -> dict:
@@ -88,6 +131,8 @@ def _airframe_lines(airframe, warnings) -> dict:
         warnings.append(f"hover thrust {hover:.3f} is outside PX4's MPC_THR_HOVER range 0.1..0.8; clamped")
     lines["MPC_THR_HOVER"] = (round(min(0.8, max(0.1, hover)), 4),
                               "normalised z thrust that holds m g with PX4's per-axis thrust scale (its failsafe starts from it)")
+    k, why = yaw_rate_gain_scale(rotors, airframe.inertia)
+    lines["MC_YAWRATE_K"] = (round(k, 4), why)
     mav_type = MAV_TYPES.get(len(rotors), 13)
     if len(rotors) not in MAV_TYPES:
         warnings.append(f"{len(rotors)} rotors has no MAV_TYPE of its own; hexarotor (13) is written")
