@@ -138,33 +138,41 @@ def run_local(samples, runner: str, workers: int, on_result, progress: Progress 
             if not fut.cancelled():
                 on_result(s, _result(fut))
 
+    # Ctrl-C only counts (a handler that raises could land inside the executor's own bookkeeping,
+    # between a submit and its future, and leave a flight nobody waits for); the loop polls it.
+    sigints = [0]
+    main = threading.current_thread() is threading.main_thread()
+    old_handler = signal.signal(signal.SIGINT, lambda signum, frame: sigints.__setitem__(0, sigints[0] + 1)) if main else None
     try:
         top_up()
-        while pending:
-            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+        while pending and not sigints[0]:
+            done, _ = wait(pending, timeout=0.2, return_when=FIRST_COMPLETED)
             collect(done)
-            top_up()
+            if not sigints[0]:
+                top_up()
+        if sigints[0]:
+            interrupted = True
+            for fut in pending:
+                fut.cancel()
+            running = [f for f in pending if not f.cancelled()]
+            if progress is not None:
+                progress.note(f"interrupted: finishing the {len(running)} flights already handed to workers (Ctrl-C again to abandon them)")
+            while any(not f.done() for f in pending) and sigints[0] < 2:
+                wait(pending, timeout=0.2)
+            if sigints[0] >= 2:
+                if progress is not None:
+                    progress.note("abandoning the flights in progress")
+                for p in list(getattr(ex, "_processes", {}).values()):  # no public terminate before 3.14
+                    p.terminate()
+            collect([f for f in list(pending) if f.done()])
     except BrokenProcessPool:  # a worker died (killed, out of memory): keep what finished
         interrupted = True
-        collect([f for f in pending if f.done()])
+        collect([f for f in list(pending) if f.done()])
         if progress is not None:
             progress.note("a worker process died and broke the pool; writing the runs that finished")
-    except KeyboardInterrupt:
-        interrupted = True
-        for fut in pending:
-            fut.cancel()
-        running = [f for f in pending if not f.cancelled()]
-        if progress is not None:
-            progress.note(f"interrupted: finishing the {len(running)} flights already handed to workers (Ctrl-C again to abandon them)")
-        try:
-            done, _ = wait(list(pending))
-            collect([f for f in done])
-        except KeyboardInterrupt:
-            if progress is not None:
-                progress.note("abandoning the flights in progress")
-            for p in list(getattr(ex, "_processes", {}).values()):  # no public terminate before 3.14
-                p.terminate()
     finally:
+        if main:
+            signal.signal(signal.SIGINT, old_handler)
         ex.shutdown(wait=not interrupted, cancel_futures=True)
     return interrupted
 
