@@ -139,6 +139,16 @@ def attitude(core, m):
     return m.attitude_encode(_ms(core.time), roll, pitch, _yaw(R), *omega.tolist())
 
 
+def _noisy_fix(core):
+    """(p NED, v NED, (lat, lon, alt)) with the configured position and velocity noise, drawn in
+    that order: what both global messages report."""
+    s = core.vehicle.state
+    n = core.noise
+    p = n.vec(s.p, n.noise.position)
+    V = n.vec(s.R @ s.v, n.noise.velocity)
+    return p, V, _global(core, p)
+
+
 def global_position_int(core, m):
     """GLOBAL_POSITION_INT.hpp: lat/lon 1e7 deg, alt AMSL and relative to home (mm), NED velocity
     (cm/s), heading (cdeg). Only with a global position (the stream sends on a vehicle_global_position
@@ -146,10 +156,7 @@ def global_position_int(core, m):
     if not core.cfg.global_position:
         return None
     s = core.vehicle.state
-    n = core.noise
-    p = n.vec(s.p, n.noise.position)
-    V = n.vec(s.R @ s.v, n.noise.velocity)
-    lat, lon, alt = _global(core, p)
+    p, V, (lat, lon, alt) = _noisy_fix(core)
     rel = int(round((_home_local(core)[2] - float(p[2])) * 1000.0))
     hdg = int(round(math.degrees(_yaw(s.R)) * 100.0)) % 36000
     vel = [max(-32768, min(32767, int(round(x * 100.0)))) for x in V.tolist()]
@@ -162,11 +169,7 @@ def gps_raw_int(core, m):
     (`global_position` false: no sensor_gps to send)."""
     if not core.cfg.global_position:
         return None
-    s = core.vehicle.state
-    n = core.noise
-    p = n.vec(s.p, n.noise.position)
-    V = n.vec(s.R @ s.v, n.noise.velocity)
-    lat, lon, alt = _global(core, p)
+    p, V, (lat, lon, alt) = _noisy_fix(core)
     speed = math.hypot(float(V[0]), float(V[1]))
     cog = int(round(math.degrees(math.atan2(float(V[1]), float(V[0]))) * 100.0)) % 36000 if speed > 0.1 else 65535
     return m.gps_raw_int_encode(
