@@ -319,7 +319,8 @@ def _read_rates(sec: Section, rates: dict) -> dict:
 # PX4's UDP link takes the first sender as its partner and never changes it
 # (src/modules/mavlink/mavlink_receiver.cpp: _src_addr is set only while not yet
 # initialized); `last` answers whoever sent last, an opt-in for clients that come back from
-# a new port: it lets any process on the network take the link's telemetry.
+# a new port: it lets any process on the network take the link's telemetry. The ardupilot profile
+# uses the same rule: inferred, not checked in ArduPilot's source (AP_HAL_SITL's UDP driver).
 PARTNER_RULES = ("first", "last")
 
 
