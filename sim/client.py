@@ -77,15 +77,18 @@ class MavClient:
 
     # -- receiving ------------------------------------------------------------------------
     def poll(self, timeout: float = 0.0) -> list:
-        """Messages that arrive within `timeout` s (at least what is already waiting)."""
+        """What has arrived: waits up to `timeout` s for the first datagram (a step marker
+        counts, though it is not returned), then takes only what is already waiting."""
         out = []
         deadline = time.monotonic() + timeout
+        read = False  # once a datagram has come (a step marker too), take only what is waiting
         while True:
             remaining = max(0.0, deadline - time.monotonic())
-            ready, _, _ = select.select([self.sock], [], [], remaining if not out else 0.0)
+            ready, _, _ = select.select([self.sock], [], [], 0.0 if read else remaining)
             if not ready:
                 break
             data, _ = self.sock.recvfrom(65536)
+            read = True
             for m in self.mav.parse_buffer(data) or []:
                 if m.get_type() == "SYSTEM_TIME" and m.time_unix_usec == 0:
                     self.step_markers += 1  # the lockstep simulator's step marker: not traffic
