@@ -6,17 +6,15 @@ Run: python -m bench.bench_loop [--quick] [--json]
   wait, the spin, the tick with no state, the log row), its CPU from /proc/PID/task/*/schedstat
   over 4 s (quick: 2 s), pinned to the second CPU when there are two: the floor under every
   SITL figure (the note gives it per tick, and the run-queue wait: a busy machine inflates it).
-- select_overshoot: how late select() on a UDP socket wakes after a 1.2 ms timeout (1500 waits,
-  quick 400, timer slack 1 us as the service sets it), and the margin hexa_offboard.spin's
-  SpinMargin learns from those overshoots (the fine wait spins that long before each deadline;
-  it was a fixed 80 us).
+- sleep_overshoot: how late time.sleep() wakes after a 3 ms sleep (a 250 Hz tick's wait; 1500
+  waits, quick 400, timer slack 1 us as the service sets it), and the margin hexa_offboard.spin's
+  SpinMargin learns from those overshoots (the wait spins that long before each deadline; it
+  was a fixed 80 us). In the service the margin also covers reading what came during the sleep.
 """
 
 from __future__ import annotations
 
 import os
-import select
-import socket
 import sys
 import tempfile
 import time
@@ -50,30 +48,28 @@ def loop_alone(rate: float, seconds: float) -> dict:
             "note": f"{1e4 * cpu / rate:.0f} us of CPU per tick with nothing to do; waited {1e3 * (c1[1] - c0[1]) / (w1 - w0):.0f} ms/s for a core"}  # fmt: skip
 
 
-def select_overshoot(n: int) -> dict:
+def sleep_overshoot(n: int) -> dict:
     from hexa_offboard.offboard import _set_timer_slack
     from hexa_offboard.spin import SpinMargin
 
     _set_timer_slack()
     margin = SpinMargin()
     over, margins = [], []
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
-        sock.bind(("127.0.0.1", 0))
-        for _ in range(n):
-            wake = time.monotonic() + 0.0012
-            select.select((sock,), (), (), wake - time.monotonic())
-            o = time.monotonic() - wake
-            over.append(o)
-            margin.observe(o)
-            margins.append(margin.value)
-            time.sleep(0.002)
+    for _ in range(n):
+        wake = time.monotonic() + 0.003
+        time.sleep(wake - time.monotonic())
+        o = time.monotonic() - wake
+        over.append(o)
+        margin.observe(o)
+        margins.append(margin.value)
+        time.sleep(0.001)
     o = np.array(over) * 1e6
     return {"median": float(np.median(o)), "p99": float(np.percentile(o, 99)), "unit": "us", "baseline_median": None,
             "note": f"p90 {np.percentile(o, 90):.1f} us; SpinMargin's margin median {np.median(margins) * 1e6:.1f} us (fixed before: 80 us)"}  # fmt: skip
 
 
 def run(quick: bool = False) -> dict:
-    return {"loop_alone_250hz_cpu": loop_alone(250.0, 2.0 if quick else 4.0), "select_overshoot": select_overshoot(400 if quick else 1500)}
+    return {"loop_alone_250hz_cpu": loop_alone(250.0, 2.0 if quick else 4.0), "sleep_overshoot": sleep_overshoot(400 if quick else 1500)}
 
 
 def main() -> None:

@@ -2,10 +2,12 @@
 the pure parts (ServiceMachine, TelemetryDecoder, Mission, controller, allocator, motor map);
 this module moves bytes and time between them.
 
-The loop runs on absolute deadlines t_k = t_0 + k / rate. asyncio's selector rounds its timeout up
-to whole milliseconds, so the loop sleeps in asyncio until about COARSE_MARGIN_S before the
-deadline (receiving telemetry meanwhile), then with time.sleep until SPIN_MARGIN_S before it, and
-spins only that last stretch: lateness stays in the tens of microseconds without burning a core.
+The loop runs on absolute deadlines t_k = t_0 + k / rate. Between two ticks the thread sleeps
+(time.sleep: asyncio's selector would round the timeout up to whole milliseconds, and every
+datagram would wake it) until a learnt margin before the deadline, reads what arrived, gives the
+event loop its turn and spins the rest (RealClock): one wake-up a tick, however much telemetry
+came; a tick starts late by what reading took beyond the margin (tens to a couple of hundred
+microseconds), never early.
 A deadline missed by more than a period is skipped, not caught up in a burst (counted in
 `missed`). Each tick: the latest state and its age (never a command from a stale one), the
 reference, the controller's wrench, the allocation, the motor map, one actuator message; the
@@ -29,7 +31,7 @@ from hexa_offboard.config import Deployment, gravity_vector, link_warnings, mach
 from hexa_offboard.flightlog import FlightLog, TickRow, columns, phase_code
 from hexa_offboard.interaction import STATE_NAMES, ContactController, ContactStats, WrenchObserver
 from hexa_offboard.logfile import RecordFile, write_atomically
-from hexa_offboard.mavlink.codec import Encoder, TelemetryDecoder, ack_name
+from hexa_offboard.mavlink.codec import HANDLED_MESSAGES, Encoder, TelemetryDecoder, ack_name, message_ids
 from hexa_offboard.mavlink.connection import open_link
 from hexa_offboard.mavlink.fastpath import make_receiver
 from hexa_offboard.mavlink.receiver import new_mavlink
@@ -46,9 +48,10 @@ from hexa_offboard.step import ControlStep
 from hexa_offboard.verdict import FlightJudge, Limits
 
 MSG_ID_SYSTEM_TIME = 2  # the lockstep simulator's step marker (sim/server.py)
-COARSE_MARGIN_S = 0.0012
-SPIN_MARGIN_S = 0.00008  # the most the fine wait spins (RealClock.spin learns less when it can)
-DRAIN_PER_WAIT = 256  # datagrams read per select() in the fine wait (each read also checks the time)
+SPIN_MARGIN_S = 0.00008  # the most the wait spins (RealClock.spin learns less when it can)
+DRAIN_PER_WAIT = 256  # the wait reads at most this many datagrams a tick,
+READ_SHARE = 0.25  # and for at most this share of the control period (each read checks the time),
+READ_BUDGET_S = 0.001  # or this long when RealClock is not told the period
 MAV_STATE_STANDBY = 3
 MAV_STATE_ACTIVE = 4
 MAV_STATE_CRITICAL = 5
@@ -70,56 +73,46 @@ def _set_timer_slack(ns: int = 1000) -> None:
 
 
 class RealClock:
-    """time.monotonic, and a wait that lands within tens of microseconds of a deadline.
+    """time.monotonic, and a wait that wakes once a tick and never returns before its deadline.
 
-    The fine wait blocks in select() on the link's socket (microsecond timeout) instead of
-    time.sleep, and lets the loop read whatever arrives: the tick sees the newest state, and
-    above ~800 Hz, where the coarse sleep never happens, the loop still receives at all.
+    The wait sleeps the thread (not the event loop) until a margin before the deadline, so
+    datagrams that arrive meanwhile wait in the socket instead of waking the process once
+    each (a wake-up costs 40-50 us of CPU here, more than parsing the datagram). It then reads them all
+    (UdpLink.drain: the kernel's arrival stamps keep the state's age true), gives the loop two
+    turns (other links, live setpoints, signals and timers run there, once a tick), and spins
+    the rest of the margin. The margin is learnt (hexa_offboard.spin) from how late that work
+    finishes after the planned wake-up: the sleep's overshoot plus the reading.
     """
 
     now = staticmethod(time.monotonic)
-    _link = _transport = _sock = None
+    link_time = True  # the links' rx_time is in this clock's seconds: the state's age uses it
+    _link = None
 
-    def __init__(self):
-        self.spin = SpinMargin(hi=SPIN_MARGIN_S)  # learnt from select()'s overshoot (hexa_offboard.spin)
+    def __init__(self, period: float | None = None):
+        self.spin = SpinMargin(hi=SPIN_MARGIN_S)
+        # reading stops after this long: a flood cannot hold the tick for more than a quarter
+        # period (at 250 Hz, 2-5 datagrams a tick take 0.1-0.2 ms on this VM's cold caches)
+        self.read_budget = READ_SHARE * period if period else READ_BUDGET_S
 
     def attach(self, link) -> None:
         self._link = link
-
-    def _socket(self):
-        transport = getattr(self._link, "transport", None)  # a TCP link gets a new one per reconnect
-        if transport is not self._transport:
-            self._transport = transport
-            self._sock = transport.get_extra_info("socket") if transport is not None else None
-        return None if transport is None or transport.is_closing() else self._sock
+        if hasattr(link, "unlisten"):  # a UDP link: this wait reads it, the event loop no longer wakes for it
+            link.unlisten()
 
     async def wait_until(self, deadline: float) -> None:
-        remaining = deadline - time.monotonic()
-        if remaining > COARSE_MARGIN_S:
-            await asyncio.sleep(remaining - COARSE_MARGIN_S)
-        else:
-            await asyncio.sleep(0)  # timers, signals and the serial link run every tick
         wake = deadline - self.spin.value
-        while (remaining := wake - time.monotonic()) > 0:
-            sock = self._socket()
-            try:
-                readable = sock is not None and select.select((sock,), (), (), remaining)[0]
-            except (OSError, ValueError):  # closed under us: wait without it
-                sock = None
-            if sock is None:
-                time.sleep(remaining)
-                break
-            if not readable:
-                self.spin.observe(time.monotonic() - wake)
-                break
-            drain = getattr(self._link, "drain", None)
-            if drain is not None:  # read what is there now, up to the spin (hexa_offboard.mavlink.connection)
-                if drain(DRAIN_PER_WAIT, wake):
-                    continue
-            # asyncio's selector loop resumes this task before the read callbacks it has just
-            # queued, so yield twice; each callback reads one datagram, hence the repeat.
-            await asyncio.sleep(0)
-            await asyncio.sleep(0)
+        remaining = wake - time.monotonic()
+        if remaining > 0:
+            time.sleep(remaining)  # the tick's one wake-up
+        drain = getattr(self._link, "drain", None)
+        if drain is not None:  # what came since the last tick, oldest first
+            drain(DRAIN_PER_WAIT, time.monotonic() + self.read_budget)
+        # asyncio's selector loop resumes this task before the read callbacks it has just
+        # queued, so yield twice
+        await asyncio.sleep(0)
+        await asyncio.sleep(0)
+        if remaining > 0:
+            self.spin.observe(time.monotonic() - wake)
         while time.monotonic() < deadline:
             pass
 
@@ -269,10 +262,11 @@ class OffboardService:
         mission (mission.commands_from_config), [] waits for the API's (hexa_offboard/api.py)."""
         self.dep = dep
         self.out = out if out is not None else (lambda line: print(line, flush=True))
-        self.clock = clock or RealClock()
+        self.clock = clock or RealClock(period=1.0 / dep.control.rate_hz)
         self.install_signals = install_signals
         self._observe = getattr(self.clock, "observe", None)
         self._pulse = getattr(self.clock, "pulse", False)
+        self._link_time = getattr(self.clock, "link_time", False)
         self._on_send = getattr(self.clock, "on_send", None)
         self._on_receive = getattr(self.clock, "on_receive", None)
         self._on_step_marker = getattr(self.clock, "on_step_marker", None)  # lockstep only
@@ -392,7 +386,13 @@ class OffboardService:
 
     # ------------------------------------------------------------------ receive side
     def _on_data(self, data: bytes, addr, rx_time: float) -> None:
-        self.receiver.feed(data, addr, self.clock.now(), self.link_datagram)
+        try:
+            self.receiver.feed(data, addr, rx_time if self._link_time else self.clock.now(), self.link_datagram)
+        except Exception as exc:  # a bug in the receive path drops the datagram, never the loop
+            c = self.receiver.counters
+            c.parser_errors += 1
+            if c.parser_errors <= 3:  # then only counted (summary.json rx.parser_errors)
+                self._event(self.clock.now(), "error", f"internal error receiving a datagram: {exc!r}; dropped")
         if self._on_receive is not None:
             self._on_receive()
 
@@ -501,7 +501,10 @@ class OffboardService:
         self.t0 = clock.now()
         self._open_logs()
         self.machine = ServiceMachine(machine_config(self.dep), self.t0)
-        self.receiver = make_receiver(self.mav, self._on_message, self.tlog, self._handler_error, self.decoder, self.signing)
+        # what _on_message passes to the decoder, and the lockstep simulator's step markers:
+        # the fast path skips every other message of the FC unparsed (still checked and tlogged)
+        reads = message_ids(HANDLED_MESSAGES | {"SYSTEM_TIME"})
+        self.receiver = make_receiver(self.mav, self._on_message, self.tlog, self._handler_error, self.decoder, self.signing, reads=reads)
         ep = self.dep.link.endpoint
         self.link_datagram = ep.datagram
         loop = asyncio.get_running_loop()

@@ -1,17 +1,18 @@
-"""How long before a deadline the service's fine wait stops blocking and spins.
+"""How long before a deadline the service's wait stops sleeping and spins.
 
-select() (and every sleep) wakes late by the scheduler's latency: a few microseconds on an idle
-core, tens on a busy or virtual one. The fine wait blocks until `margin` before the deadline,
-then spins; a fixed margin large enough for a busy machine burns it on every tick of a quiet one
-(80 us a tick is 2 % of a core at 250 Hz, 8 % at 1 kHz). SpinMargin learns it instead: the 90th
-percentile of the recent wake-up overshoots, plus a little, within [lo, hi]. Nine ticks in ten
-then still land on the spin (lateness about a microsecond); the tenth is late by what its
-overshoot exceeded the margin. Pure: the caller measures and feeds it.
+Every sleep wakes late by the scheduler's latency: a few microseconds on an idle core, tens on
+a busy or virtual one; and after waking the wait still reads what arrived (offboard.RealClock).
+The wait sleeps until `margin` before the deadline, then spins; a fixed margin large enough for
+a busy machine burns it on every tick of a quiet one (80 us a tick is 2 % of a core at 250 Hz,
+8 % at 1 kHz). SpinMargin learns it instead: the 90th percentile of the recent overshoots (from
+the planned wake-up to ready-to-spin), plus a little, within [lo, hi]. Nine ticks in ten then
+still land on the spin (lateness about a microsecond); the tenth is late by what its overshoot
+exceeded the margin. Pure: the caller measures and feeds it.
 
     margin = SpinMargin()
     wake = deadline - margin.value
-    ...block until `wake`...
-    margin.observe(time.monotonic() - wake)   # only after a timeout, not after a datagram
+    ...sleep until `wake`, read what came...
+    margin.observe(time.monotonic() - wake)
 """
 
 from __future__ import annotations

@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mav
 from pymavlink.generator.mavcrc import x25crc_slow
 
-from hexa_offboard.mavlink.codec import TelemetryDecoder, _rotation
+from hexa_offboard.mavlink.codec import HANDLED_MESSAGES, TelemetryDecoder, _rotation, message_ids
 from hexa_offboard.mavlink.fastpath import FastReceiver, crc16_mcrf4xx, crc16_mcrf4xx_table, make_receiver
 from hexa_offboard.mavlink.receiver import Receiver, new_mavlink
 from hexa_offboard.se3 import quat_to_rot
@@ -69,19 +69,28 @@ SOURCES = ["fc", "fc", "fc", "fc_wrong_key", "fc_unsigned", "fc_other_link", "fo
 DAMAGE = ["none", "none", "none", "flip", "cut", "junk_before", "junk_after", "mavlink1", "replay", "two", "bad_flags"]
 
 
+class _Tlog:  # what TlogWriter.write is given, in order
+    def __init__(self):
+        self.frames = []
+
+    def write(self, wall_us, buf):
+        self.frames.append(bytes(buf))
+
+
 class Pipeline:
-    def __init__(self, fast: bool, signing: str, source: str, prefilter: bool = False):
+    def __init__(self, fast: bool, signing: str, source: str, prefilter: bool = False, reads=None):
         self.mav = new_mavlink(1, 191)
         self.session = None
         if signing != "off":
             self.session = apply_signing(self.mav, SigningConfig(True, KEY, "test", signing == "allow_unsigned", 0), NOW)
         self.decoder = TelemetryDecoder(source, None)
         self.events = []
+        self.tlog = _Tlog()
         on_message = lambda msg, addr, t: self.events.append(self.decoder.handle(msg, t))  # noqa: E731
         if fast:
-            self.rx = FastReceiver(self.mav, on_message, decoder=self.decoder, signing=self.session, prefilter=prefilter)
+            self.rx = FastReceiver(self.mav, on_message, self.tlog, decoder=self.decoder, signing=self.session, prefilter=prefilter, reads=reads)
         else:
-            self.rx = Receiver(self.mav, on_message)
+            self.rx = Receiver(self.mav, on_message, self.tlog)
 
     def snapshot(self):
         d = self.decoder
@@ -179,6 +188,27 @@ def test_the_prefilter_drops_only_other_systems_frames_and_counts_each(plan, sig
     assert b["rx"]["garbage"] == a["rx"]["garbage"] and b["rx"]["truncated"] == a["rx"]["truncated"]
     assert a["rx"]["foreign"] == 0 and b["rejected"]["foreign"] == 0  # foreign ones never reach the decoder
     assert b["rx"]["frames"] + b["rx"]["foreign"] >= a["rx"]["frames"]
+
+
+@PROPERTY
+@given(datagram_plan(), st.sampled_from(["off", "on", "allow_unsigned"]))
+def test_messages_nobody_reads_are_checked_and_tlogged_but_not_parsed(plan, signing):
+    """The service's receiver skips the FC's frames of messages it does not read (SYS_STATUS
+    here): the same decoder outcome and tlog as parsing them, each frame counted once."""
+    reads = message_ids(HANDLED_MESSAGES | {"SYSTEM_TIME"})
+    parsed, skipping = (Pipeline(True, signing, "attitude_position", prefilter=True, reads=r) for r in (None, reads))
+    for k, datagram in enumerate(_datagrams([("heartbeat", "fc", "none", 0)] + plan, signed_fc=signing != "off")):
+        parsed.rx.feed(datagram, None, rx_time=k * 0.004)
+        skipping.rx.feed(datagram, None, rx_time=k * 0.004)
+    a, b = parsed.snapshot(), skipping.snapshot()
+    assert [e for e in b["events"] if e is not None] == [e for e in a["events"] if e is not None]
+    assert b["latest"] == a["latest"] and b["accepted"] == a["accepted"] and b["fc"] == a["fc"] and b["signing"] == a["signing"]
+    assert skipping.tlog.frames == parsed.tlog.frames  # every valid frame is in the tlog, in order
+    assert b["rx"]["frames"] + b["rx"]["unread"] == a["rx"]["frames"] and a["rx"]["unread"] == 0
+    for key in ("bad_crc", "bad_signature", "malformed", "unknown_id", "foreign", "garbage", "truncated"):
+        assert b["rx"][key] == a["rx"][key], key
+    sys_status = sum(1 for kind, source, damage, _ in plan if kind == "sys_status" and source == "fc" and damage == "none")
+    assert b["rx"]["unread"] >= (sys_status if signing == "off" else 0)  # undamaged SYS_STATUS of the FC: skipped
 
 
 @settings(max_examples=300, deadline=None, derandomize=True, database=None)

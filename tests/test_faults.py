@@ -434,6 +434,38 @@ def test_an_exception_inside_a_tick_stops_streaming_and_the_log_still_ends_at_th
     checked_log(service, code)
 
 
+def test_an_exception_in_the_receive_path_drops_that_datagram_and_the_flight_goes_on(tmp_path):
+    """A bug in the receiver (here one datagram in five of telemetry makes it raise): each is
+    dropped and counted, the first three are reported, and the flight ends as it would have."""
+    marks = {}
+
+    async def bug(service):
+        t = await service.clock.when(active(service))
+        await service.clock.until(t + 0.5)
+        feed, calls = service.receiver.feed, [0]
+
+        def broken(data, *args):
+            if data[7:10] != b"\x02\x00\x00":  # not a step marker: lockstep time needs those
+                calls[0] += 1
+                if calls[0] % 5 == 0:
+                    raise IndexError("a bug in the receive path")
+            feed(data, *args)
+
+        service.receiver.feed = broken
+        marks["calls"] = calls
+
+    with simulator() as sim:
+        port = sim.addresses["companion"][1]
+        service, code, lines = fly(tmp_path, deployment_dict(f"udpout:127.0.0.1:{port}", mission=HOVER), bug)
+    assert code == 0 and service.machine.mode == Mode.DONE, service.machine.reason
+    dropped = marks["calls"][0] // 5
+    assert dropped > 10 and service.receiver.counters.parser_errors == dropped
+    reported = [line for line in lines if "internal error receiving a datagram" in line]
+    assert len(reported) == 3 and "a bug in the receive path" in reported[0]
+    assert service.summary_data["rx"]["parser_errors"] == dropped
+    checked_log(service, code)
+
+
 # ---------------------------------------------------------------------------- restarts
 
 
@@ -603,7 +635,7 @@ def test_a_flood_of_bad_datagrams_into_the_service_changes_nothing_in_flight(tmp
                     batch = flood[sent[0] : sent[0] + FLOOD_PER_DATAGRAM]
                     for d in batch:
                         proxy.inject(d)
-                    stranger.sendto(batch[0], service.link.transport.get_extra_info("sockname"))
+                    stranger.sendto(batch[0], service.link.local_address)
                     sent[0] += len(batch)
 
                 proxy.on_service_datagram = on_service_datagram

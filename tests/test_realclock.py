@@ -1,4 +1,5 @@
-"""RealClock (the service's real-time wait) keeps the event loop receiving at any control rate."""
+"""RealClock (the service's real-time wait) receives at any control rate, and the UDP link it
+reads after sleeping keeps each datagram's arrival time."""
 
 import asyncio
 import socket
@@ -7,7 +8,9 @@ import time
 import pytest
 
 from hexa_offboard import eventloop
-from hexa_offboard.offboard import COARSE_MARGIN_S, RealClock
+from hexa_offboard.mavlink.connection import open_link
+from hexa_offboard.mavlink.endpoint import parse_connection
+from hexa_offboard.offboard import RealClock
 
 LOOPS = ["asyncio"] + (["uvloop"] if eventloop.resolve("auto") == "uvloop" else [])
 
@@ -20,7 +23,7 @@ class _Collect(asyncio.DatagramProtocol):
         self.got.append(data)
 
 
-class _Link:  # what RealClock.attach reads from a link: its asyncio transport
+class _Link:  # a link the clock cannot read itself (no drain): the event loop's turns must
     transport = None
 
 
@@ -51,9 +54,7 @@ async def _ticks_until_all_received(period: float, burst: int, max_ticks: int = 
 
 @pytest.mark.parametrize("loop", LOOPS)
 def test_a_1khz_loop_still_receives_a_burst(loop):
-    # A 1 ms period is shorter than the coarse margin: the wait never sleeps in asyncio, and
-    # before the select-based fine wait the loop never read its socket at all.
-    assert 1e-3 < COARSE_MARGIN_S
+    # the wait sleeps the thread, not the loop: only its turns after the sleep read this link
     ticks, got = eventloop.run(_ticks_until_all_received(1e-3, burst=6), loop)
     assert got == [b"telemetry %d" % k for k in range(6)]
     assert ticks is not None
@@ -71,3 +72,43 @@ def test_a_250hz_loop_receives_and_the_wait_ends_after_its_deadline(loop):
     ticks, got, after = eventloop.run(main(), loop)
     assert len(got) == 3 and ticks is not None
     assert after >= 0.0  # never early: the spin ends on the deadline, not before
+
+
+@pytest.mark.parametrize("loop", LOOPS)
+def test_datagrams_read_after_the_sleep_keep_their_arrival_time_and_the_burst_is_read_in_one_wait(loop):
+    """The wait reads the UDP link once, after sleeping: a datagram that came early in the
+    period is delivered with the kernel's arrival stamp, not the (later) time it was read."""
+
+    async def main():
+        got = []
+        link = await open_link(parse_connection("udpin:127.0.0.1:0"), lambda d, a, t: got.append((d, t, time.monotonic())))
+        clock = RealClock()
+        clock.attach(link)
+        tx = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            # Linux turns arrival stamping on lazily (net_enable_timestamp() defers it to a work
+            # queue when no socket had it): until then a datagram is stamped when it is read.
+            # Probe until a datagram that waited comes out stamped before it was read.
+            for _ in range(1000):
+                tx.sendto(b"probe", link.local_address)
+                time.sleep(0.002)
+                link.drain(1)
+                if got and got[-1][1] < got[-1][2] - 0.001:
+                    break
+            got.clear()
+            before = time.monotonic()
+            for k in range(5):
+                tx.sendto(b"telemetry %d" % k, link.local_address)
+            sent = time.monotonic()
+            deadline = sent + 0.05  # the datagrams wait in the socket while the thread sleeps
+            await clock.wait_until(deadline)
+            return got, before, sent, deadline
+        finally:
+            tx.close()
+            link.close()
+
+    got, before, sent, deadline = eventloop.run(main(), loop)
+    assert [d for d, _, _ in got] == [b"telemetry %d" % k for k in range(5)]
+    for _, rx_time, read_at in got:
+        assert before - 1e-3 <= rx_time <= sent + 1e-3, (got, before, sent)  # when it came (kernel clock vs ours: within a ms)
+        assert read_at >= deadline - 0.01 > rx_time  # read at the end of the wait, well after it came

@@ -389,6 +389,11 @@ _HANDLERS = {
     "STATUSTEXT": TelemetryDecoder._statustext,
 }
 _TELEMETRY = {"ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "ODOMETRY"}
+HANDLED_MESSAGES = frozenset(_HANDLERS)  # what TelemetryDecoder.handle looks at; it ignores the rest
+
+
+def message_ids(names) -> frozenset[int]:
+    return frozenset(getattr(mavlink2, "MAVLINK_MSG_ID_" + name) for name in names)
 
 
 def signed_link_id(msg) -> int | None:

@@ -1,10 +1,12 @@
-"""The asyncio transports that carry MAVLink bytes, one per kind of `Endpoint`
+"""The links that carry MAVLink bytes under asyncio, one per kind of `Endpoint`
 (connection strings are parsed by the pure `hexa_offboard.mavlink.endpoint`).
 
 Transports never block the event loop and never queue stale packets without bound: a packet
 that cannot be sent now is dropped and counted, because a late actuator command is worse than
-none. Every received chunk goes to `on_data(data, addr, rx_time)` with `rx_time` from
-time.monotonic(); `datagram=True` tells the receiver that a chunk holds whole frames.
+none. Every received chunk goes to `on_data(data, addr, rx_time)` with `rx_time` in
+time.monotonic()'s seconds: when it arrived (UDP read by `drain`: the kernel's SO_TIMESTAMPNS
+stamp, so a datagram read a tick after it came is not made younger) or else when it was read;
+`datagram=True` tells the receiver that a chunk holds whole frames.
 """
 
 from __future__ import annotations
@@ -13,6 +15,7 @@ import asyncio
 import errno
 import os
 import socket
+import struct
 import time
 from dataclasses import dataclass, field
 
@@ -20,9 +23,9 @@ from hexa_offboard.errors import HexaError
 from hexa_offboard.mavlink.endpoint import Endpoint, baud_constant
 
 MAX_PENDING_BYTES = 4096  # stream transports: drop rather than queue more than this
-# UDP receive: datagrams read straight from the socket after the one the event loop delivered
-# (one loop iteration costs several times a datagram's parse); bounded so that a flood cannot
-# hold the loop, and its timers (the control tick), for more than about a millisecond.
+# UDP receive when the event loop reads the socket: datagrams read per loop turn (one loop
+# iteration costs several times a datagram's parse); bounded so that a flood cannot hold the
+# loop, and its timers (the control tick), for more than about a millisecond.
 DRAIN_PER_CALLBACK = 16
 MAX_DATAGRAM = 65535
 TCP_RECONNECT_S = 1.0
@@ -66,11 +69,11 @@ class Link:
     def close(self) -> None:
         self.closed = True
 
-    def _deliver(self, data: bytes, addr) -> None:
+    def _deliver(self, data: bytes, addr, rx_time: float | None = None) -> None:
         c = self.counters
         c.rx_chunks += 1
         c.rx_bytes += len(data)
-        self.on_data(data, addr, time.monotonic())
+        self.on_data(data, addr, time.monotonic() if rx_time is None else rx_time)
 
 
 async def open_link(endpoint: Endpoint, on_data) -> Link:
@@ -86,57 +89,80 @@ async def open_link(endpoint: Endpoint, on_data) -> Link:
 # ----------------------------------------------------------------------------------- UDP
 
 
-class _UdpProtocol(asyncio.DatagramProtocol):
-    def __init__(self, link: "UdpLink"):
-        self.link = link
-
-    def datagram_received(self, data, addr):
-        link = self.link
-        link._deliver(data, addr)
-        link.drain(DRAIN_PER_CALLBACK)  # what queued behind it, in this callback: no loop turn each
-
-    def error_received(self, exc):
-        self.link.counters.tx_errors += 1
-        self.link.counters.last_error = str(exc)
-
-
 class UdpLink(Link):
+    """A non-blocking UDP socket of our own (not an asyncio transport): the event loop reads it
+    (`listen`) until a clock that reads it itself takes it over (`unlisten`: offboard.RealClock
+    drains it once a tick after sleeping). Either way every datagram goes through `drain`,
+    which delivers the kernel's arrival stamp (SO_TIMESTAMPNS) as rx_time."""
+
     def __init__(self, endpoint, on_data):
         super().__init__(endpoint, on_data)
-        self.transport = None
-        self._rx = None
+        self.sock = None
+        self._stamped = False  # SO_TIMESTAMPNS on: drain() delivers the kernel's arrival times
+        self._listening = False
         self.peer = None if endpoint.kind == "udpin" else (endpoint.host, endpoint.port)
         self.pinned = endpoint.kind != "udpin"
 
     async def open(self):
         loop = asyncio.get_running_loop()
         ep = self.endpoint
-        if ep.kind == "udpin":
-            kw = {"local_addr": (ep.host, ep.port)}
-        else:
-            kw = {"remote_addr": (ep.host, ep.port)}
-        self.transport, _ = await loop.create_datagram_endpoint(lambda: _UdpProtocol(self), **kw)
-        sock = self.transport.get_extra_info("socket")
-        try:  # a socket object of our own on the same file (uvloop's is a stand-in without recv)
-            self._rx = socket.fromfd(sock.fileno(), sock.family, socket.SOCK_DGRAM)
-            self._rx.setblocking(False)
-        except (OSError, AttributeError, ValueError):
-            self._rx = None
+        infos = await loop.getaddrinfo(ep.host, ep.port, type=socket.SOCK_DGRAM)
+        family, _, proto, _, addr = infos[0]
+        sock = socket.socket(family, socket.SOCK_DGRAM, proto)
+        try:
+            sock.setblocking(False)
+            if ep.kind == "udpin":
+                sock.bind(addr)
+            else:
+                sock.connect(addr)
+        except OSError:
+            sock.close()
+            raise
+        # the kernel stamps each datagram's arrival: drain() may read it a tick later (Linux
+        # turns stamping on lazily, a work queue away: until then a datagram is stamped when
+        # it is read, a tick young at most)
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+            self._stamped = True
+        except OSError:
+            pass
+        self.sock = sock
+        self.listen()
         return self
+
+    def listen(self) -> None:
+        """The event loop reads the socket whenever a datagram is waiting."""
+        if self.sock is not None and not self._listening:
+            asyncio.get_running_loop().add_reader(self.sock.fileno(), self.drain, DRAIN_PER_CALLBACK)
+            self._listening = True
+
+    def unlisten(self) -> None:
+        """The event loop no longer reads (nor wakes for) the socket: the caller drains it."""
+        if self._listening:
+            asyncio.get_running_loop().remove_reader(self.sock.fileno())
+            self._listening = False
 
     def drain(self, limit: int, until: float | None = None) -> int:
         """Read and deliver up to `limit` datagrams waiting in the socket (stopping early once
-        time.monotonic() passes `until`); returns how many. The service's fine wait and the
-        receive callback call it, so a burst is read in one go and the tick never waits behind
-        a loop iteration per datagram."""
-        rx = self._rx
+        time.monotonic() passes `until`); returns how many. offboard.RealClock calls it once a
+        tick after sleeping through whatever arrived; the event loop's reader calls it when
+        the loop reads the socket. A burst is read in one go, never a loop turn per datagram."""
+        rx = self.sock
         if rx is None or self.closed:
             return 0
         n = 0
-        deliver, recvfrom, clock = self._deliver, rx.recvfrom, time.monotonic
+        deliver, clock, stamped = self._deliver, time.monotonic, self._stamped
+        recvmsg, recvfrom = rx.recvmsg, rx.recvfrom
+        realtime_to_monotonic = clock() - time.time() if stamped else 0.0
         while n < limit:
+            rx_time = None
             try:
-                data, addr = recvfrom(MAX_DATAGRAM)
+                if stamped:
+                    data, anc, _, addr = recvmsg(MAX_DATAGRAM, TIMESTAMP_SPACE)
+                    if anc:
+                        rx_time = min(kernel_stamp(anc[0][2]) + realtime_to_monotonic, clock())
+                else:
+                    data, addr = recvfrom(MAX_DATAGRAM)
             except (BlockingIOError, InterruptedError):
                 break
             except OSError as exc:  # e.g. ICMP port unreachable reported on a connected socket
@@ -144,14 +170,14 @@ class UdpLink(Link):
                 self.counters.last_error = str(exc)
                 break
             n += 1
-            deliver(data, addr)
+            deliver(data, addr, rx_time)
             if until is not None and clock() >= until:
                 break
         return n
 
     @property
     def local_address(self):
-        return self.transport.get_extra_info("sockname") if self.transport else None
+        return self.sock.getsockname() if self.sock is not None else None
 
     def set_peer(self, addr):
         if self.endpoint.kind == "udpin" and not self.pinned:
@@ -165,14 +191,9 @@ class UdpLink(Link):
         if self.endpoint.kind != "udpin":
             return f"connected to {self.endpoint.host}:{self.endpoint.port} from the start"
         self.peer, self.pinned = tuple(addr[:2]), True
-        sock = self.transport.get_extra_info("socket") if self.transport is not None else None
-        if sock is None:
+        if self.sock is None:
             return f"replies to {self.peer[0]}:{self.peer[1]} only"
-        dup = socket.fromfd(sock.fileno(), sock.family, socket.SOCK_DGRAM)
-        try:
-            dup.connect(self.peer)  # the dup shares the socket: the original is connected too
-        finally:
-            dup.close()
+        self.sock.connect(self.peer)
         return f"socket connected to {self.peer[0]}:{self.peer[1]}: datagrams from elsewhere are dropped by the kernel"
 
     def filter_ids(self, system_id: int, component_id: int) -> str:
@@ -182,7 +203,7 @@ class UdpLink(Link):
         buffer space from the flight controller's packets, nor wakes the service. A datagram
         holding more than one frame is let through whole (the fast path's header pre-filter
         sorts it out), and so is anything that is not MAVLink 2. Returns what was done."""
-        sock = self._rx
+        sock = self.sock
         if sock is None:
             return "no socket filter (no socket)"
         try:
@@ -193,26 +214,31 @@ class UdpLink(Link):
 
     def send(self, data):
         c = self.counters
-        if self.transport is None or self.closed or self.peer is None:
+        if self.sock is None or self.closed or self.peer is None:
             c.tx_dropped += 1
             return False
-        if self.transport.get_write_buffer_size() > MAX_PENDING_BYTES:
+        try:
+            if self.pinned:
+                self.sock.send(data)  # connected to the peer
+            else:
+                self.sock.sendto(data, self.peer)
+        except (BlockingIOError, InterruptedError):  # the send buffer is full: drop, never queue
             c.tx_dropped += 1
             return False
-        if self.endpoint.kind == "udpin":
-            self.transport.sendto(data, self.peer)
-        else:
-            self.transport.sendto(data)
+        except OSError as exc:  # e.g. ICMP port unreachable reported on a connected socket
+            c.tx_errors += 1
+            c.last_error = str(exc)
+            return False
         c.tx_packets += 1
         c.tx_bytes += len(data)
         return True
 
     def kernel_drops(self) -> int | None:
         """The socket's drop count (Linux SO_MEMINFO: the id filter's and a full buffer's)."""
-        if self._rx is None:
+        if self.sock is None:
             return None
         try:
-            raw = self._rx.getsockopt(socket.SOL_SOCKET, SO_MEMINFO, 4 * 16)
+            raw = self.sock.getsockopt(socket.SOL_SOCKET, SO_MEMINFO, 4 * 16)
         except OSError:
             return None
         return int.from_bytes(raw[4 * SK_MEMINFO_DROPS : 4 * SK_MEMINFO_DROPS + 4], "little") if len(raw) >= 4 * (SK_MEMINFO_DROPS + 1) else None
@@ -222,14 +248,26 @@ class UdpLink(Link):
         if drops is not None:
             self.counters.kernel_drops = drops
         super().close()
-        if self._rx is not None:
-            self._rx.close()
-            self._rx = None
-        if self.transport is not None:
-            self.transport.close()
+        if self.sock is not None:
+            try:
+                self.unlisten()
+            except RuntimeError:  # closed after its event loop
+                pass
+            self.sock.close()
+            self.sock = None
 
 
 SO_ATTACH_FILTER = 26  # Linux
+SO_TIMESTAMPNS = 35  # Linux (SO_TIMESTAMPNS_OLD, asm-generic/socket.h): arrival as a CLOCK_REALTIME timespec
+TIMESTAMP_SPACE = socket.CMSG_SPACE(16)
+
+
+def kernel_stamp(payload: bytes) -> float:
+    """SCM_TIMESTAMPNS' timespec in seconds: two longs, 64-bit or (32-bit ARM boards) 32-bit."""
+    sec, nsec = struct.unpack_from("qq" if len(payload) >= 16 else "ii", payload)
+    return sec + nsec * 1e-9
+
+
 SO_MEMINFO, SK_MEMINFO_DROPS = 55, 8  # Linux: the socket's memory counters, the 9th is drops
 UDP_HEADER = 8  # a UDP socket's filter sees the UDP header, then the payload
 

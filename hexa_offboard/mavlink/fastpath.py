@@ -176,15 +176,22 @@ class FastReceiver:
     pre-filter, and signatures are left to pymavlink's rules for `mav` as configured. Stream
     transports (datagram=False) go to pymavlink whole: a frame may span chunks there.
     `kernel_filter`: the service also attaches UdpLink.filter_ids once the FC is pinned.
+    `reads` (message ids, with the pre-filter on): a valid frame from the flight controller of
+    any other message is checked (CRC, signature) and written to the tlog like any frame, but not
+    parsed nor handed on, only counted (`RxCounters.unread`): PX4 streams a dozen messages the
+    service never looks at, and parsing one with pymavlink costs 20-60 us in flight.
     """
 
     kernel_filter = True
 
-    def __init__(self, mav, on_message, tlog=None, on_handler_error=None, decoder=None, signing=None, prefilter: bool = True):
+    def __init__(self, mav, on_message, tlog=None, on_handler_error=None, decoder=None, signing=None, prefilter: bool = True, reads=None):
         self.slow = Receiver(mav, on_message, tlog, on_handler_error)
         self.mav = mav
+        self.tlog = tlog
         self.counters = self.slow.counters
         self.decoder = decoder if prefilter else None
+        # id -> (CRC extra as the CRC takes it, payload size) of the messages skipped unparsed (None: parse everything)
+        self.unread = None if reads is None else {i: (_REFLECT[t.crc_extra : t.crc_extra + 1], t.unpacker.size) for i, t in mavlink2.mavlink_map.items() if i not in reads and i not in LAYOUTS}
         self.signing = signing if signing is not None and signing.enabled else None
         if self.signing is None and getattr(mav.signing, "secret_key", None) is not None:
             raise ValueError("FastReceiver: mav checks signatures; pass its SigningSession as `signing`")
@@ -202,7 +209,7 @@ class FastReceiver:
         fc_sys = fc_comp = -1
         if dec is not None and dec.fc_known:
             fc_sys, fc_comp = dec.fc_system_id, dec.fc_component_id
-        layouts, reflect, crc_hqx, hand_on = LAYOUTS, _REFLECT, binascii.crc_hqx, self.slow.hand_on
+        layouts, reflect, crc_hqx, hand_on, unread = LAYOUTS, _REFLECT, binascii.crc_hqx, self.slow.hand_on, self.unread
         while i < n:
             magic = data[i]
             if magic != MAGIC_V2:  # pymavlink's, up to where it would resynchronise
@@ -230,9 +237,14 @@ class FastReceiver:
                 c.foreign += 1  # the pre-filter: another system's frame, by its header alone
                 i = end
                 continue
-            layout = layouts.get(data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16)
+            mid = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
+            layout = layouts.get(mid)
             if layout is None or flags & ~IFLAG_SIGNED:
-                self.slow.feed(data[i:end], addr, rx_time)  # not hot, or bad flags: pymavlink
+                skip = unread.get(mid) if unread is not None and fc_sys >= 0 and not flags & ~IFLAG_SIGNED else None
+                if skip is not None and length <= skip[1]:
+                    self._unread(data, i, body_end, end, skip[0], flags, sysid, compid, mid)
+                else:
+                    self.slow.feed(data[i:end], addr, rx_time)  # not hot, or bad flags: pymavlink
                 i = end
                 continue
             crc = crc_hqx(layout.crc_extra, crc_hqx(data[i + 1 : body_end].translate(reflect), 0xFFFF))
@@ -260,6 +272,24 @@ class FastReceiver:
             v._buf, v._src_system, v._src_component, v._seq = frame, sysid, compid, data[i + 4]
             i = end
             hand_on(v, addr, rx_time)
+
+    def _unread(self, data, i, body_end, end, crc_extra, flags, sysid, compid, mid) -> None:
+        """A frame of a message nobody reads: the checks a hot frame gets, the tlog, a count."""
+        c = self.counters
+        crc = binascii.crc_hqx(crc_extra, binascii.crc_hqx(data[i + 1 : body_end].translate(_REFLECT), 0xFFFF))
+        if data[body_end] != _REFLECT[crc >> 8] or data[body_end + 1] != _REFLECT[crc & 0xFF]:
+            c.bad_crc += 1
+            return
+        frame = data[i:end]
+        session = self.signing
+        if session is not None:
+            ok = session.check_frame(self.mav, frame, sysid, compid) if flags & IFLAG_SIGNED else session.accept_unsigned(self.mav, mid)
+            if not ok:
+                c.bad_signature += 1
+                return
+        c.unread += 1
+        if self.tlog is not None:
+            self.tlog.write(time.time_ns() // 1000, frame)
 
 
 _ZEROS = tuple(bytes(k) for k in range(256))
@@ -312,7 +342,7 @@ class FramePacker:
 RECEIVER_ENV = "HEXA_OFFBOARD_RX"  # "pymavlink": the service parses everything with pymavlink
 
 
-def make_receiver(mav, on_message, tlog=None, on_handler_error=None, decoder=None, signing=None, environ=None):
+def make_receiver(mav, on_message, tlog=None, on_handler_error=None, decoder=None, signing=None, environ=None, reads=None):
     """The service's receive path: FastReceiver, or pymavlink's Receiver alone when the
     environment says HEXA_OFFBOARD_RX=pymavlink (the benchmarks' baseline; a way out if a
     flight controller's frames ever trip the fast path)."""
@@ -321,4 +351,4 @@ def make_receiver(mav, on_message, tlog=None, on_handler_error=None, decoder=Non
     env = os.environ if environ is None else environ
     if env.get(RECEIVER_ENV, "").strip().lower() == "pymavlink":
         return Receiver(mav, on_message, tlog, on_handler_error)
-    return FastReceiver(mav, on_message, tlog, on_handler_error, decoder=decoder, signing=signing)
+    return FastReceiver(mav, on_message, tlog, on_handler_error, decoder=decoder, signing=signing, reads=reads)

@@ -30,13 +30,14 @@ class RxCounters:
     parser_errors: int = 0  # pymavlink raised (should not happen with robust parsing)
     handler_errors: int = 0  # our handler raised: a bug, counted and reported, never fatal
     foreign: int = 0  # whole frames of another system/component, dropped by their header (fast path)
+    unread: int = 0  # valid frames from the FC of messages the service does not read: checked, tlogged, not parsed (fast path)
 
     def as_dict(self) -> dict:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 
     def rejected(self) -> int:
         """Bad input: everything but the frames handed on and other systems' frames (ignored, not bad)."""
-        return sum(v for k, v in self.as_dict().items() if k not in ("frames", "foreign"))
+        return sum(v for k, v in self.as_dict().items() if k not in ("frames", "foreign", "unread"))
 
 
 # pymavlink has no public way to drop a partial frame, and a new MAVLink object per datagram would
