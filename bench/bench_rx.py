@@ -12,6 +12,10 @@ Run: python -m bench.bench_rx [--quick] [--json]
 - rx_datagram_to_state: the same attitude/position datagrams through the TelemetryDecoder too
   (its sanity checks, the state in floats): what a telemetry sample costs the service in all.
   Baseline: pymavlink + the same decoder (HEXA_OFFBOARD_RX=pymavlink's path).
+- rx_unread_datagram: one datagram holding a frame of a message PX4 streams and the service
+  does not read (ATTITUDE, HIGHRES_IMU, GLOBAL_POSITION_INT, SYS_STATUS in turn) through the
+  service's receiver (`reads`: CRC checked, tlogged, counted, not parsed). Baseline: the same
+  receiver without `reads` (pymavlink parses it and the decoder ignores it: before this row).
 - crc16_frame: the CRC of one frame (the stdlib formulation; baseline the table-driven loop;
   fastcrc's figure in the note).
 - pack_setpoint_actuators / pack_setpoint_attitude_target: Encoder.actuators and
@@ -53,6 +57,14 @@ def _frames(n: int, signed: bool, kinds=("attitude", "position", "odometry", "he
         elif kind == "odometry":
             msg = mav.MAVLink_odometry_message(t * 1000, 1, 12, 0.1, -0.2, -1.0, [0.99, 0.01, -0.02, 0.1], 0.01, 0.02, -0.03,
                                                0.01, -0.02, 0.03, cov, cov, 0, 1, 100)  # fmt: skip
+        elif kind == "attitude_euler":
+            msg = mav.MAVLink_attitude_message(t, 0.01, -0.02, 0.1, 0.01, -0.02, 0.03)
+        elif kind == "highres_imu":
+            msg = mav.MAVLink_highres_imu_message(t * 1000, 0.1, -0.2, -9.8, 0.01, 0.02, 0.03, 0.2, 0.1, 0.4, 1013.0, 0.0, -12.0, 25.0, 0x1FFF, 0)
+        elif kind == "global_position":
+            msg = mav.MAVLink_global_position_int_message(t, 473977420, 85455940, 489000, 1000, 10, -20, 30, 9000)
+        elif kind == "sys_status":
+            msg = mav.MAVLink_sys_status_message(1, 1, 1, 500, 12000, -1, -1, 0, 0, 0, 0, 0, 0)
         else:
             msg = mav.MAVLink_heartbeat_message(13, 12, 157, 6 << 16, 4, 3)
         out.append(bytes(msg.pack(fc)))
@@ -91,6 +103,21 @@ def _state_row(n: int) -> dict:
     assert dec_a.accepted > 0.9 * n and dec_b.accepted > 0.9 * n
     out = summary_us(a, b)
     out["note"] = "datagram -> TelemetryDecoder state (checks, combine, state in floats); baseline pymavlink + the same decoder"
+    return out
+
+
+def _unread_row(n: int) -> dict:
+    from hexa_offboard.mavlink.codec import HANDLED_MESSAGES, message_ids
+
+    frames = _frames(n, False, kinds=("attitude_euler", "highres_imu", "global_position", "sys_status"))
+    rows = []
+    for reads in (message_ids(HANDLED_MESSAGES | {"SYSTEM_TIME"}), None):
+        dec = TelemetryDecoder("attitude_position", 1, 1)
+        rx = FastReceiver(new_mavlink(1, 191), lambda m, a, t, d=dec: d.handle(m, t), decoder=dec, reads=reads)
+        rows.append(time_calls(rx.feed, [(f,) for f in frames], warmup=0))
+        assert (rx.counters.unread if reads else rx.counters.frames) == n, rx.counters
+    out = summary_us(*rows)
+    out["note"] = "ATTITUDE, HIGHRES_IMU, GLOBAL_POSITION_INT, SYS_STATUS from the FC: checked and counted, not parsed; baseline parsed by pymavlink, then ignored"
     return out
 
 
@@ -147,7 +174,8 @@ def _crc_row(n: int) -> dict:
 
 def run(quick: bool = False) -> dict:
     n = 2000 if quick else 20000
-    out = {"rx_hot_datagram": _rx_row(False, n), "rx_hot_datagram_signed": _rx_row(True, n), "rx_datagram_to_state": _state_row(n), "crc16_frame": _crc_row(n)}
+    out = {"rx_hot_datagram": _rx_row(False, n), "rx_hot_datagram_signed": _rx_row(True, n), "rx_datagram_to_state": _state_row(n),
+           "rx_unread_datagram": _unread_row(n), "crc16_frame": _crc_row(n)}
     out.update(_pack_rows(n))
     return out
 
