@@ -27,7 +27,7 @@ class SimulatorThread:
     """A Simulator running its own event loop in a daemon thread."""
 
     def __init__(self, config: SimConfig, start_timeout: float = 30.0):
-        self.simulator = Simulator(config)
+        self.simulator = Simulator(config, publish=True)  # snapshot() is read from other threads
         self._timeout = start_timeout
         self._ready = threading.Event()
         self._error: BaseException | None = None

@@ -78,12 +78,16 @@ class _LinkProtocol(asyncio.DatagramProtocol):
 class Simulator:
     """Run the simulator: `await Simulator(cfg).run()` until `stop()`; see also sim.runner."""
 
-    def __init__(self, config: SimConfig):
+    def __init__(self, config: SimConfig, publish: bool = False):
+        """`publish`: another thread reads snapshot() (sim.runner.SimulatorThread), so a
+        snapshot is made after every step for it; otherwise snapshot() makes one when asked
+        (a snapshot copies the state: ~20 us, twice per received datagram in real time)."""
         self.config = config
         self.core = SimCore(config, unix_time=time.time())
         self.addresses: dict[str, tuple[str, int]] = {}
         self.send_errors = 0
         self.overruns = 0
+        self.publish = publish
         self.latest: Snapshot = self._snapshot()
         self._transports: dict = {}
         self._loop: asyncio.AbstractEventLoop | None = None
@@ -164,10 +168,10 @@ class Simulator:
 
     # -- observers ------------------------------------------------------------------------
     def snapshot(self) -> Snapshot:
-        return self.latest
+        return self.latest if self.publish else self._snapshot()
 
     def status_line(self) -> str:
-        s = self.latest
+        s = self.snapshot()
         c = s.counters
         p = s.position
         return (
@@ -232,7 +236,8 @@ class Simulator:
             self.core.signing.advance_clock(time.time())
         self.core.advance(until)
         # Snapshot before sending: whoever reads a reply must find the state that produced it.
-        self.latest = self._snapshot()
+        if self.publish:
+            self.latest = self._snapshot()
         self._flush()
         t1 = time.perf_counter()
         self._busy += t1 - t0
@@ -248,7 +253,8 @@ class Simulator:
             self._advance(self.core.time + self.config.lockstep_step)
             self._send_step_marker(link, addr)
         else:
-            self.latest = self._snapshot()
+            if self.publish:
+                self.latest = self._snapshot()
             self._flush()
 
     def _send_step_marker(self, link: str, addr) -> None:

@@ -99,6 +99,7 @@ class Vehicle:
         self.mu = float(ground_friction)
         self.physics = physics = physics if physics is not None else PhysicsConfig.ideal()
         self.x = RigidBodyState.at_rest().flat()
+        self._state_of = self._state = None  # Vehicle.state's cache
         self.time = 0.0
         self.landed = True
         self.touchdowns = 0
@@ -194,7 +195,15 @@ class Vehicle:
     # -- state ----------------------------------------------------------------------------
     @property
     def state(self) -> RigidBodyState:
-        return RigidBodyState.from_flat(self.x)
+        """The state as arrays, made once per step (x is a new tuple after every change) and
+        read-only: the telemetry encoders and the autopilot profile ask for it several times a
+        step, and none may change what the others see."""
+        x = self.x
+        if self._state_of is not x:
+            a = np.array(x, dtype=float)
+            a.flags.writeable = False
+            self._state, self._state_of = RigidBodyState(a[:9].reshape(3, 3), a[9:12], a[12:15], a[15:18]), x
+        return self._state
 
     @property
     def crashed(self) -> bool:

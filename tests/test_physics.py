@@ -389,7 +389,7 @@ def test_crash_is_in_the_simulators_snapshot(af):
     v = sim.core.vehicle
     airborne(v, velocity_body=(0.0, 0.0, 6.0), z=-0.01)
     sim.core.advance(0.05)
-    s = sim.latest = sim._snapshot()
+    s = sim.snapshot()
     assert s.crash is not None and s.crash["vertical_speed"] > 5.9 and s.crash["reasons"] == ["vertical_speed"]
     assert "CRASHED" in sim.status_line()
     assert s.battery["voltage"] > 16.0 and s.battery["remaining"] <= 100.0
