@@ -220,6 +220,9 @@ def _naive_service(argv: list[str]) -> int:
     from hexa_offboard.offboard import OffboardService, RealClock
 
     class NaiveSleepClock(RealClock):
+        def attach(self, link) -> None:  # the event loop keeps reading the link, as in a plain asyncio service
+            self._link = link
+
         async def wait_until(self, deadline: float) -> None:
             await asyncio.sleep(max(0.0, deadline - time.monotonic()))
 
