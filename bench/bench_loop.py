@@ -10,6 +10,8 @@ Run: python -m bench.bench_loop [--quick] [--json]
   waits, quick 400, timer slack 1 us as the service sets it), and the margin hexa_offboard.spin's
   SpinMargin learns from those overshoots (the wait spins that long before each deadline; it
   was a fixed 80 us). In the service the margin also covers reading what came during the sleep.
+  The note gives the CPU a sleep and its wake-up cost (process time over the waits), the floor
+  under every tick.
 """
 
 from __future__ import annotations
@@ -55,6 +57,7 @@ def sleep_overshoot(n: int) -> dict:
     _set_timer_slack()
     margin = SpinMargin()
     over, margins = [], []
+    cpu0 = time.process_time()
     for _ in range(n):
         wake = time.monotonic() + 0.003
         time.sleep(wake - time.monotonic())
@@ -63,9 +66,11 @@ def sleep_overshoot(n: int) -> dict:
         margin.observe(o)
         margins.append(margin.value)
         time.sleep(0.001)
+    cpu_per_wake = (time.process_time() - cpu0) / (2 * n)  # two sleeps a round: what a wake-up costs before any work
     o = np.array(over) * 1e6
     return {"median": float(np.median(o)), "p99": float(np.percentile(o, 99)), "unit": "us", "baseline_median": None,
-            "note": f"p90 {np.percentile(o, 90):.1f} us; SpinMargin's margin median {np.median(margins) * 1e6:.1f} us (fixed before: 80 us)"}  # fmt: skip
+            "note": f"p90 {np.percentile(o, 90):.1f} us; SpinMargin's margin median {np.median(margins) * 1e6:.1f} us (fixed before: 80 us); "
+                    f"{cpu_per_wake * 1e6:.0f} us of CPU per sleep and wake-up"}  # fmt: skip
 
 
 def run(quick: bool = False) -> dict:
