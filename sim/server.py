@@ -81,7 +81,8 @@ class Simulator:
     def __init__(self, config: SimConfig, publish: bool = False):
         """`publish`: another thread reads snapshot() (sim.runner.SimulatorThread), so a
         snapshot is made after every step for it; otherwise snapshot() makes one when asked
-        (a snapshot copies the state: ~20 us, twice per received datagram in real time)."""
+        (a snapshot copies the state: 12 us warm, and it was made twice per received datagram in
+        real time)."""
         self.config = config
         self.core = SimCore(config, unix_time=time.time())
         self.addresses: dict[str, tuple[str, int]] = {}
