@@ -20,7 +20,6 @@ import asyncio
 import json
 import math
 import os
-import select
 import signal
 import time
 from dataclasses import asdict
@@ -38,6 +37,7 @@ from hexa_offboard.mavlink.receiver import new_mavlink
 from hexa_offboard.mavlink.tlog import TlogWriter
 from hexa_offboard.mission import Mission
 from hexa_offboard.outputs import make_output
+from hexa_offboard.paths import new_run_folder
 from hexa_offboard.se3 import quat_from_rot_flat
 from hexa_offboard.autopilots import mode_command
 from hexa_offboard.service import CMD_DO_SET_MODE, FLYING, Mode, ServiceMachine
@@ -344,18 +344,7 @@ class OffboardService:
     # ------------------------------------------------------------------ set-up, tear-down
     def _open_logs(self) -> None:
         lc = self.dep.logging
-        stamp = time.strftime("%Y%m%d-%H%M%S")
-        base = os.path.join(self.log_dir, f"flight-{stamp}")
-        path, k = base, 1
-        while os.path.exists(path):
-            k += 1
-            path = f"{base}-{k}"
-        try:
-            os.makedirs(path)
-        except OSError as exc:
-            from hexa_offboard.errors import HexaError
-
-            raise HexaError(f"cannot create the log directory {path}: {exc.strerror}") from None
+        path = new_run_folder(self.log_dir, "flight")
         self.run_dir = path
         self.events = RecordFile(os.path.join(path, "events.log"))
         header = [

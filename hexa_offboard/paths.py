@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import time
 
 # The repository's config/ folder (beside the package in a source checkout or editable install).
 BUNDLED_CONFIG_DIR = os.path.normpath(os.path.join(os.path.dirname(__file__), "..", "config"))
@@ -17,6 +18,24 @@ def default_config(relative: str) -> str:
     if os.path.exists(local):
         return local
     return os.path.join(BUNDLED_CONFIG_DIR, relative)
+
+
+def new_run_folder(base: str, prefix: str) -> str:
+    """Create and return base/<prefix>-YYYYmmdd-HHMMSS, with -2, -3, ... if that exists already
+    (two runs in one second); HexaError with the OS's reason if it cannot be created."""
+    from hexa_offboard.errors import HexaError
+
+    stamp = os.path.join(base, f"{prefix}-{time.strftime('%Y%m%d-%H%M%S')}")
+    path, k = stamp, 1
+    while True:
+        try:
+            os.makedirs(path)
+            return path
+        except FileExistsError:
+            k += 1
+            path = f"{stamp}-{k}"
+        except OSError as exc:
+            raise HexaError(f"cannot create the log directory {path}: {exc.strerror}") from None
 
 
 # The bundled SITL deployment per simulator profile when the user gives no --config: a profile

@@ -1,5 +1,6 @@
 """The command line's contract: help, exit codes, and errors as one line instead of tracebacks."""
 
+import os
 import subprocess
 import sys
 
@@ -67,3 +68,15 @@ def test_default_configs_resolve_from_any_directory(tmp_path, monkeypatch):
         assert os.path.isabs(path) and os.path.isfile(path)
     proc = subprocess.run([sys.executable, "-m", "hexa_offboard", "check"], capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
+
+
+def test_run_folders_are_new_each_time_and_a_bad_base_is_a_clear_error(tmp_path):
+    """demo, demo --mission contact and the service's flight folders: one helper, never reused."""
+    from hexa_offboard.paths import new_run_folder
+
+    first, second = new_run_folder(str(tmp_path), "demo"), new_run_folder(str(tmp_path), "demo")
+    assert os.path.isdir(first) and os.path.isdir(second) and first != second
+    assert os.path.basename(first).startswith("demo-")
+    (tmp_path / "file").write_text("not a folder")
+    with pytest.raises(HexaError, match="cannot create the log directory"):
+        new_run_folder(str(tmp_path / "file"), "flight")

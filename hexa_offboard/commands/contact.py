@@ -16,7 +16,6 @@ import asyncio
 import json
 import math
 import os
-import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -172,13 +171,9 @@ def run_demo(args, say) -> int:
     from hexa_offboard.commands.plot import NothingToPlot, make_plots
     from hexa_offboard.errors import MissingExtraError
 
-    base = args.log_dir or "logs"
-    folder = os.path.join(base, time.strftime("contact-%Y%m%d-%H%M%S"))
-    k = 1
-    while os.path.exists(folder):
-        k += 1
-        folder = os.path.join(base, time.strftime("contact-%Y%m%d-%H%M%S") + f"-{k}")
-    os.makedirs(folder)
+    from hexa_offboard.paths import new_run_folder
+
+    folder = new_run_folder(args.log_dir or "logs", "contact")
     say(f"hexa-offboard demo: the contact mission of {args.config} in lockstep over UDP on 127.0.0.1 (simulator in this process, for its truth)")
     run = fly_contact(args.config, folder)
     s = run.service.summary_data

@@ -12,7 +12,7 @@ import sys
 import time
 
 from hexa_offboard.childproc import Child
-from hexa_offboard.paths import default_config, sitl_config_for
+from hexa_offboard.paths import default_config, new_run_folder, sitl_config_for
 
 HELP = "fly the default mission against the loopback simulator and report how well it tracked"
 DESCRIPTION = """\
@@ -117,13 +117,7 @@ def _prepare(args):
     if getattr(args, "fc", None):
         data["simulator"]["autopilot"] = fc
         data.setdefault("control", {})["output"] = FC_OUTPUTS[fc]
-    base = args.log_dir or dep.logging.dir
-    folder = os.path.join(base, time.strftime("demo-%Y%m%d-%H%M%S"))
-    k = 1
-    while os.path.exists(folder):
-        k += 1
-        folder = os.path.join(base, time.strftime("demo-%Y%m%d-%H%M%S") + f"-{k}")
-    os.makedirs(folder)
+    folder = new_run_folder(args.log_dir or dep.logging.dir, "demo")
     if fc == "px4-1.14" and not data["simulator"].get("params_file"):
         # the simulated PX4 flies from the very file a user loads into QGroundControl
         from hexa_offboard.fc_setup import px4 as px4_setup
