@@ -260,14 +260,22 @@ class Allocator:
         self._project_3 = _projector(3)
 
     # -- the hot path
-    def allocate(self, wrench, priority_force=None) -> AllocationResult:
+    def allocate_exact(self, wrench):
+        """The allocation of `wrench`, the controller's tuple of six floats, if every thrust it
+        needs is strictly inside its limits; else None. The hot path's first try: no numpy, and
+        no priority force, which changes nothing when the request is met. NaN fails the
+        generated bound checks, so a non-finite request never returns here."""
         if self._exact_fn is not None and type(wrench) is tuple and len(wrench) == 6:
-            # the controller's tuple of floats (the step's hot path): no numpy on the way in.
-            # NaN fails the generated bound checks, so a non-finite request never returns here.
             xs = self._exact_fn(*wrench)
             if xs is not None:
                 self._last = xs
                 return ExactAllocation(xs, wrench, self._nosat)
+        return None
+
+    def allocate(self, wrench, priority_force=None) -> AllocationResult:
+        exact = self.allocate_exact(wrench)
+        if exact is not None:
+            return exact
         w = np.asarray(wrench, dtype=float)
         wl = w.tolist()
         if w.shape != (6,):

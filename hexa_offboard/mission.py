@@ -77,10 +77,15 @@ class WarpedClock:
 
 def warp_flat(flat, dtau: float, ddtau: float) -> tuple:
     """A flat reference sampled at tau, re-timed: T -> tau' T, dT -> tau'' T + tau'^2 dT."""
-    T = flat[12:18]
-    dT = flat[18:24]
+    if dtau == 1.0 and ddtau == 0.0:  # cruising on the segment's own clock: nothing to re-time
+        return flat
+    w0, w1, w2, v0, v1, v2, a0, a1, a2, b0, b1, b2 = flat[12:24]
     d2 = dtau * dtau
-    return (*flat[:12], *(dtau * x for x in T), *(ddtau * x + d2 * y for x, y in zip(T, dT)))
+    return flat[:12] + (
+        dtau * w0, dtau * w1, dtau * w2, dtau * v0, dtau * v1, dtau * v2,
+        ddtau * w0 + d2 * a0, ddtau * w1 + d2 * a1, ddtau * w2 + d2 * a2,
+        ddtau * v0 + d2 * b0, ddtau * v1 + d2 * b1, ddtau * v2 + d2 * b2,
+    )  # fmt: skip
 
 
 class Warped(Trajectory):

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 
+from hexa_offboard.autopilots.px4 import attitude_lead_quat
 from hexa_offboard.motors import MotorMap
 from hexa_offboard.se3 import quat_from_rot_flat
 
@@ -73,17 +74,10 @@ class AttitudeThrustOutput:
         return self._att[1]
 
     def _setpoint_quat(self, r) -> tuple:
-        from hexa_offboard.autopilots.px4 import attitude_lead
-
         qw, qx, qy, qz = quat_from_rot_flat(r[:9])
         if not self.lead:
             return (qw, qx, qy, qz)
-        lx, ly, lz = attitude_lead(r[12:15], self.attitude_p, self.rate_max)
-        angle = math.sqrt(lx * lx + ly * ly + lz * lz)
-        if angle == 0.0:
-            return (qw, qx, qy, qz)
-        c, k = math.cos(0.5 * angle), math.sin(0.5 * angle) / angle
-        bw, bx, by, bz = c, lx * k, ly * k, lz * k  # the lead as a quaternion, body axes
+        bw, bx, by, bz = attitude_lead_quat(r[12:15], self.attitude_p, self.rate_max)  # body axes
         # q_D (x) lead, in floats (a numpy exp per tick cost more than the rest of the output)
         w = qw * bw - qx * bx - qy * by - qz * bz
         x = qw * bx + qx * bw + qy * bz - qz * by

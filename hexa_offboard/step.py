@@ -66,6 +66,9 @@ class ControlStep:
 
     def allocate(self, x, wrench) -> AllocationResult:
         """The allocation of `wrench` at the attitude of flat state x, gravity support first."""
+        res = self.allocator.allocate_exact(wrench)
+        if res is not None:  # met inside the box (normal flight): no priority to apply
+            return res
         wb = self._weight  # R^T (-m g) in floats (x holds R row-major): no numpy per tick
         prio = (
             x[0] * wb[0] + x[3] * wb[1] + x[6] * wb[2],

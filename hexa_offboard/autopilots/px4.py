@@ -98,13 +98,27 @@ def attitude_lead(omega_d, attitude_p, rate_max) -> tuple:
     lead/|lead| = omega_D / P, the P law's own output is omega_D. The yaw weighting makes this exact
     for a lead about one axis and close (first order) for a mixed one; rate_sp beyond MC_*RATE_MAX
     is clipped by PX4 whatever we send, so the lead asks for at most that."""
-    e = []
-    for w, p, lim in zip(omega_d, attitude_p, rate_max):
-        w = min(max(float(w), -lim), lim)
-        e.append(w / p if p > 0.0 else 0.0)
-    n = math.sqrt(e[0] * e[0] + e[1] * e[1] + e[2] * e[2])
-    if n < 1e-12:
+    w, x, y, z = attitude_lead_quat(omega_d, attitude_p, rate_max)
+    h = math.sqrt(x * x + y * y + z * z)  # sin(angle / 2)
+    if h == 0.0:
         return (0.0, 0.0, 0.0)
-    angle = 2.0 * math.asin(min(1.0, 0.5 * n))  # |2 sin(angle / 2)| = n
-    k = angle / n
-    return (e[0] * k, e[1] * k, e[2] * k)
+    k = 2.0 * math.atan2(h, w) / h
+    return (x * k, y * k, z * k)
+
+
+def attitude_lead_quat(omega_d, attitude_p, rate_max) -> tuple:
+    """attitude_lead as a unit quaternion (w, x, y, z), what the output stage multiplies by: with
+    e = clip(omega_D) / P, the lead's half angle has sin = min(1, |e| / 2), so the quaternion is
+    (sqrt(1 - h^2), e h / |e|) with h = min(1, |e| / 2), no trigonometry (the tick runs it)."""
+    wx, wy, wz = omega_d
+    px, py, pz = attitude_p
+    mx, my, mz = rate_max
+    ex = (-mx if wx < -mx else mx if wx > mx else wx) / px if px > 0.0 else 0.0
+    ey = (-my if wy < -my else my if wy > my else wy) / py if py > 0.0 else 0.0
+    ez = (-mz if wz < -mz else mz if wz > mz else wz) / pz if pz > 0.0 else 0.0
+    n = math.sqrt(ex * ex + ey * ey + ez * ez)
+    if n < 1e-12:
+        return (1.0, 0.0, 0.0, 0.0)
+    h = 0.5 * n if n < 2.0 else 1.0
+    k = h / n
+    return (math.sqrt(1.0 - h * h), ex * k, ey * k, ez * k)
