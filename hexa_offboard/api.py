@@ -433,11 +433,11 @@ class Vehicle:
         mission = s.mission
         flying = m.mode in FLYING and mission.flight is not None
         q = st.q or tuple(rot_to_quat(st.R).tolist())
-        last = s._last
+        pos_err, att_err = s._last_err if s._last_err is not None else (math.nan, math.nan)
         return VehicleState(
             now - s.t0, m.mode.name, mission.phase(now) if flying else "", tuple(st.p.tolist()), tuple((st.R @ st.v).tolist()), tuple(q),
             tuple(st.omega.tolist()), None if mission.home is None else tuple(mission.home[:3, 3].tolist()),
-            last.get("pos_err", math.nan), last.get("att_err", math.nan),
+            pos_err, att_err,
         )  # fmt: skip
 
     def _after_tick(self, now: float) -> None:

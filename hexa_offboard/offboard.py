@@ -335,7 +335,7 @@ class OffboardService:
         self.compute = Histogram()
         self.saturated_ticks = 0
         self.tracked_ticks = 0
-        self._last = {}  # latest numbers for the status line
+        self._last_err = None  # (position m, attitude deg) of the latest tracked tick: status line, API state
         self._ref_att = ((), ())  # the logged reference attitude and its quaternion
         self._ground = None  # NED position where the autopilot's own take-off began (HandshakePlan.takeoff_first)
         self.log_columns = columns(self.n, self.output.columns)
@@ -724,9 +724,10 @@ class OffboardService:
         ok = self._send(self.output.pack(self.encoder, now, res.setpoint))
         # logging only from here on
         self.tracked_ticks += 1
-        if res.saturated_rotors:
+        saturated = res.saturated_rotors > 0
+        if saturated:
             self.saturated_ticks += 1
-        self.judge.tracked_tick(res.pos_err_m, res.att_err_deg, res.saturated_rotors > 0)
+        self.judge.tracked_tick(res.pos_err_m, res.att_err_deg, saturated)
         att = r[:9]
         if att != self._ref_att[0]:  # converted again only when the reference attitude changes
             self._ref_att = (att, quat_from_rot_flat(att))
@@ -734,7 +735,7 @@ class OffboardService:
         self.row.interaction(obs.r_body, cc)
         if cc is not None:
             self._contact_stats.add(cc, res.att_err_deg)
-        self._last.update(pos_err=res.pos_err_m, att_err=res.att_err_deg)
+        self._last_err = (res.pos_err_m, res.att_err_deg)
         return ok
 
     # ------------------------------------------------------------------ reporting
@@ -744,8 +745,8 @@ class OffboardService:
         if m.mode in FLYING and self.mission.flight is not None:
             phase = "/" + self.mission.phase(now)
         parts = [f"t {now - self.t0:6.1f} s", f"{m.mode.name}{phase}"]
-        if "pos_err" in self._last and m.mode in FLYING:
-            parts.append(f"err {self._last['pos_err'] * 100:5.1f} cm {self._last['att_err']:5.1f} deg")
+        if self._last_err is not None and m.mode in FLYING:
+            parts.append(f"err {self._last_err[0] * 100:5.1f} cm {self._last_err[1]:5.1f} deg")
         cc = self.contact
         if cc is not None and m.mode in FLYING and cc.state != 0:
             parts.append(f"{STATE_NAMES[cc.state]} F {cc.f_normal:4.2f}/{cc.force_ref:4.2f} N")

@@ -91,18 +91,22 @@ class AttitudeThrustOutput:
         # of its motion. The force is the one the allocation found feasible together
         # with the torque, in body axes at the state's attitude (PX4 applies thrust_body in the
         # body frame it has when the setpoint arrives, a few milliseconds on).
-        q = self._quat(r)
+        qw, qx, qy, qz = self._quat(r)
         f = getattr(allocation, "allocated_list", None)  # Python floats (allocation.AllocationResult)
         if f is None:
-            f = allocation.allocated
-        out = list(q)
-        for a in range(3):
-            c = float(f[3 + a]) * self.scale[a]
-            if not math.isfinite(c):
-                self.nonfinite_count += 1
-                c = 0.0
-            out.append(-1.0 if c < -1.0 else 1.0 if c > 1.0 else c)
-        return out
+            f = allocation.allocated.tolist()
+        sx, sy, sz = self.scale
+        cx, cy, cz = f[3] * sx, f[4] * sy, f[5] * sz
+        if not math.isfinite(cx + cy + cz):  # NaN or Inf in any: that axis gets no thrust
+            cx, cy, cz = (c if math.isfinite(c) else self._nonfinite() for c in (cx, cy, cz))
+        return [qw, qx, qy, qz,
+                -1.0 if cx < -1.0 else 1.0 if cx > 1.0 else cx,
+                -1.0 if cy < -1.0 else 1.0 if cy > 1.0 else cy,
+                -1.0 if cz < -1.0 else 1.0 if cz > 1.0 else cz]  # fmt: skip
+
+    def _nonfinite(self) -> float:
+        self.nonfinite_count += 1
+        return 0.0
 
     def idle(self, x) -> list:
         """Hold the attitude it has, no thrust (the stream PX4 wants before OFFBOARD and arming)."""
