@@ -14,6 +14,10 @@ whose allocation saturates are left out, so every allocation is exact, as in nor
   the log row (the send goes to a link that only counts). Baseline: the numpy transcription of the
   same pipeline (control_reference, M^-1 @ W, a vectorised signed-square map, a new pymavlink
   message per tick).
+- service_track_tick_after_sleep: the same _track, each call right after a 4 ms sleep (the
+  service's wait at 250 Hz). Baseline: the warm figure again, measured beside it. Not a target:
+  it shows how much slower this machine runs the tick after a wake-up than the warm rows say
+  (docs/performance.md, "What limits the SITL figures"); run it on the board you fly.
 """
 
 from __future__ import annotations
@@ -111,7 +115,35 @@ def run(quick: bool = False) -> dict:
     out["service_track_tick"] = summary_us(time_calls(s._track, track_args, repeats=reps), base_tick)
     out["service_track_tick"]["note"] = "OffboardService._track warm, no socket: reference, controller, allocation, motor map, pack, log row"
     out["service_track_tick"]["target"] = 15.0  # issue 17
+    out["service_track_tick_after_sleep"] = _after_sleep(s._track, track_args, 150 if quick else 500)
     out.update(_live_and_api(dep, s, reps))
+    return out
+
+
+def _after_sleep(fn, args_list, n: int, period: float = 0.004) -> dict:
+    """fn(*args) timed right after a sleep of one 250 Hz period, as every tick of the service
+    runs; the baseline is the same calls back to back (warm). The ratio is what a wake-up does
+    to this machine's caches and predictors: on this VM the first ~0.1 ms after one runs at a
+    third of warm speed, which is why a tick in flight costs several times its warm figure."""
+    import time
+
+    from hexa_offboard.offboard import _set_timer_slack
+
+    from bench.timing import gc_paused
+
+    _set_timer_slack()
+    clock = time.perf_counter_ns
+    cold = np.empty(n)
+    with gc_paused():
+        for k in range(n):
+            args = args_list[k % len(args_list)]
+            time.sleep(period)
+            t0 = clock()
+            fn(*args)
+            cold[k] = clock() - t0
+    warm = time_calls(fn, args_list[: min(n, len(args_list))], repeats=max(1, n // len(args_list)))
+    out = summary_us(cold * 1e-9, warm)
+    out["note"] = f"OffboardService._track right after a {period * 1e3:g} ms sleep ({n} ticks); baseline the same calls warm, back to back"
     return out
 
 
