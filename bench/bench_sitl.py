@@ -4,7 +4,8 @@ Run: python -m bench.bench_sitl [--quick] [--json]
 
 For each control rate (250, 500, 1000 Hz; quick: 250 and 1000) and event loop (asyncio, uvloop;
 quick: the default one), a temporary deployment derived from config/sitl.yaml is flown: free
-127.0.0.1 ports, telemetry requested at the control rate, a 1 m take-off into a hover, SIGTERM
+127.0.0.1 ports, telemetry requested at the control rate (the simulator's PX4 profiles, like PX4,
+send only new estimates: attitude at most 200 Hz, position 100 Hz), a 1 m take-off into a hover, SIGTERM
 stops streaming; only to shorten the hand-shake, the simulator's heartbeat runs at 10 Hz and
 setpoints stream 0.5 s before OFFBOARD. Once the service reports ACTIVE the bench waits WARMUP_S,
 then measures over 6 s of flight (quick: 2.5 s):
@@ -316,7 +317,7 @@ def run(quick: bool = False) -> dict:
             "baseline_median": None if sim_all_streams is None else sim_all_streams["sim_cpu_pct"],
             "note": f"python -m sim as {fc} (config/sitl.yaml's streams, attitude/position at {PX4_DEFAULT_TELEMETRY_HZ:g} Hz) while the "
                     f"service commands at 1 kHz ({px4['rate_hz']:.0f} Hz achieved); {1e4 * px4['sim_cpu_pct'] / 1000:.0f} us of simulator CPU per 1 ms physics step; "
-                    f"baseline: the same simulator in this run's sitl_1000hz_{loops[-1]} flight (config/sitl.yaml's autopilot), attitude and position at 1 kHz (the issue-8 set-up, "
+                    f"baseline: the same simulator in this run's sitl_1000hz_{loops[-1]} flight (config/sitl.yaml's autopilot), attitude and position asked for at 1 kHz (the issue-8 set-up; PX4 sends only new estimates, 200 / 100 Hz), "
                     f"{sim_all_streams['rate_hz'] if sim_all_streams else float('nan'):.0f} Hz commanded achieved)",
         }  # fmt: skip
     return out

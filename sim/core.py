@@ -68,6 +68,7 @@ class Link:
         self.default_interval = {n: (1.0 / hz if hz > 0 else math.inf) for n, hz in cfg.streams_hz.items()}
         self.interval = dict(self.default_interval)
         self.next_due = {n: (0.0 if math.isfinite(iv) else math.inf) for n, iv in self.interval.items()}  # a stream at 0 Hz never goes
+        self.last_sample = {}  # stream -> index of the data sample it last sent (profile.stream_sample_steps)
 
     def reset_parser(self) -> None:
         """A fresh parser (after pymavlink raised); the replay state lives in the session."""
@@ -115,6 +116,8 @@ class SimCore:
         self.max_touchdown_speed = 0.0  # m/s, the hardest of every touch-down so far
         self._ready: list = []  # (link, addr, bytes) due for sending
         self.autopilot = profile(self, cfg)
+        self._sample_steps_for = None  # the parameter version _sample_steps_cache was made for
+        self._sample_steps_cache: dict = {}
 
     # -- inputs ---------------------------------------------------------------------------
     def receive(self, link: str, data: bytes, addr) -> None:
@@ -224,11 +227,27 @@ class SimCore:
             self.counters.per_link[link]["tx"] += 1
             self._ready.append((link, addr, data))
 
+    def _sample_steps(self) -> dict:
+        """The profile's stream_sample_steps, again after any parameter change."""
+        version = self.params.version
+        if self._sample_steps_for != version:
+            self._sample_steps_for, self._sample_steps_cache = version, self.autopilot.stream_sample_steps()
+        return self._sample_steps_cache
+
     def _telemetry(self) -> None:
         now = self.time
+        samples = self._sample_steps()
+        step = round(now / self.dt)
         for name, lk in self.links.items():
             for stream, due in lk.next_due.items():
                 if due <= now + 1e-9:
+                    every = samples.get(stream)
+                    if every is not None:
+                        k = step // every  # the data's latest sample
+                        if lk.last_sample.get(stream) == k:  # nothing new since the last send:
+                            lk.next_due[stream] = ((k + 1) * every - 0.5) * self.dt  # due again at the next sample's step
+                            continue
+                        lk.last_sample[stream] = k
                     iv = lk.interval[stream]
                     self.send(name, telemetry.BUILDERS[stream](self, lk.encoder))
                     # Keep the phase: a late tick does not shift the whole stream.

@@ -339,3 +339,46 @@ def test_a_param_set_reaches_px4s_controllers_and_mav_type_the_heartbeat():
     c.run(0.01)
     c.ap.stack.run(c.core.vehicle.state, None, True)
     assert c.ap.stack.att.p[0] == 3.0 and c.ap.MAV_TYPE == 2
+
+
+def _stream_counts(seconds, **simulator):
+    """Messages per second of each hot stream, all asked for at 250 Hz (as the service does)."""
+    c = CoreClient(dt=0.004, **simulator)
+    names = ("ATTITUDE_QUATERNION", "LOCAL_POSITION_NED", "ODOMETRY")
+    for name in names:
+        c.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, float(getattr(mav, f"MAVLINK_MSG_ID_{name}")), 4000.0)
+    c._collect()
+    counts = dict.fromkeys(names, 0)
+    stamps = {n: [] for n in names}
+    for _ in range(int(round(seconds / c.dt))):
+        c.core.advance(c.core.time + c.dt)
+        for m in c._collect():
+            if m.get_type() in counts:
+                counts[m.get_type()] += 1
+                stamps[m.get_type()].append(getattr(m, "time_boot_ms", None) or m.time_usec // 1000)
+    return {n: k / seconds for n, k in counts.items()}, stamps
+
+
+@pytest.mark.parametrize("fc", ["px4-1.13", "px4-1.14"])
+def test_px4_streams_send_only_new_estimates_whatever_rate_is_asked(fc):
+    """ATTITUDE_QUATERNION follows vehicle_attitude (every IMU sample, IMU_INTEG_RATE 200 Hz);
+    LOCAL_POSITION_NED and ODOMETRY follow the EKF's update (EKF2_PREDICT_US 10 ms): asked for
+    at 250 Hz they come at 200 and 100 Hz, each with a newer stamp than the one before."""
+    rates, stamps = _stream_counts(2.0, autopilot=fc, physics_rate=1000)
+    assert rates["ATTITUDE_QUATERNION"] == pytest.approx(200.0, abs=1.0)
+    assert rates["LOCAL_POSITION_NED"] == pytest.approx(100.0, abs=1.0)
+    assert rates["ODOMETRY"] == pytest.approx(100.0, abs=1.0)
+    for name, ts in stamps.items():
+        assert all(b > a for a, b in zip(ts, ts[1:])), name  # never the same sample twice
+    # the estimator's period is a parameter: 5 ms makes the position as fresh as the attitude
+    rates, _ = _stream_counts(1.0, autopilot=fc, physics_rate=1000, params={"EKF2_PREDICT_US": 5000})
+    assert rates["LOCAL_POSITION_NED"] == pytest.approx(200.0, abs=1.0)
+    # a rate below the estimator's is kept as asked
+    c = CoreClient(dt=0.004, autopilot=fc, physics_rate=1000)
+    c.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, float(mav.MAVLINK_MSG_ID_LOCAL_POSITION_NED), 20000.0)
+    c._collect()
+    n = 0
+    for _ in range(250):
+        c.core.advance(c.core.time + c.dt)
+        n += sum(m.get_type() == "LOCAL_POSITION_NED" for m in c._collect())
+    assert n == pytest.approx(50, abs=1)

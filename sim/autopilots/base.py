@@ -60,6 +60,13 @@ class AutopilotProfile:
             rates.update(cls.STREAMS_HZ)
         return rates
 
+    def stream_sample_steps(self) -> dict:
+        """{stream: physics steps between new samples of the data it carries}. A stream listed
+        here sends only when its data has a new sample since its last send (a flight stack's
+        estimator publishes at its own rate, whatever rate the stream is asked for); an
+        unlisted stream sends the simulator's truth at every due time."""
+        return {}
+
     def prearm_ok(self, now: float) -> bool:
         return False
 

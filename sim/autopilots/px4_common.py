@@ -116,6 +116,7 @@ COMMON_PARAMS = (
     *(_p(f"MC_{lim}_INT_LIM", 0.3, 0.0, 1.0, "rate integrator limit") for lim in ("RR", "PR", "YR")),
     _p("IMU_GYRO_RATEMAX", 400, 100, 2000, "Hz of the rate loop", True),
     _p("IMU_INTEG_RATE", 200, 100, 1000, "Hz of the attitude estimate, so of the attitude loop (unverified default)", True),
+    _p("EKF2_PREDICT_US", 10000, 1000, 20000, "us between EKF updates (whole IMU samples): the local and global position and odometry are new this often", True),
     _p("MPC_XY_P", 0.95, 0.0, 2.0, "horizontal position P, 1/s"),
     _p("MPC_Z_P", 1.0, 0.0, 2.0, "vertical position P, 1/s"),
     _p("MPC_XY_VEL_P_ACC", 1.8, 1.2, 5.0, "horizontal velocity P, m/s^2 per m/s"),
@@ -467,6 +468,28 @@ class PX4Profile(AutopilotProfile):
             if self.in_offboard:
                 rates = [math.nan if mask & bit else r for bit, r in zip((1, 2, 4), f["body_rates"])]
                 self.stack.set_rates_setpoint(rates, thrust)
+
+    # The uORB topic behind each stream the service reads: the stream's send() returns false
+    # unless the topic has updated since its last send (`if (_att_sub.update(&att))` in
+    # src/modules/mavlink/streams/ATTITUDE_QUATERNION.hpp and ATTITUDE.hpp, `_lpos_sub` in
+    # LOCAL_POSITION_NED.hpp, `_vehicle_odometry_sub` in ODOMETRY.hpp), and MavlinkStream::update
+    # (mavlink_stream.cpp) then tries again on its next loop without counting a send.
+    ATTITUDE_TOPIC_STREAMS = ("ATTITUDE_QUATERNION", "ATTITUDE")
+    EKF_TOPIC_STREAMS = ("LOCAL_POSITION_NED", "ODOMETRY", "GLOBAL_POSITION_INT")
+
+    def stream_sample_steps(self) -> dict:
+        """src/modules/ekf2/EKF2.cpp publishes vehicle_attitude on every IMU sample
+        (IMU_INTEG_RATE) and vehicle_local_position, vehicle_odometry and
+        vehicle_global_position only when _ekf.update() has run, every EKF2_PREDICT_US ("Actual
+        filter update will be an integer multiple of IMU update", the parameter's description;
+        rounding to the nearest whole sample is inferred). So at PX4's defaults, attitude is new
+        at 200 Hz and position at 100 Hz, however fast the companion asks for them."""
+        stack = self.stack
+        if stack._configured != self.params.version:
+            stack.configure()
+        att = stack.att_every
+        ekf = att * max(1, round(self.params["EKF2_PREDICT_US"] * 1e-6 / (att * self.core.dt)))
+        return {**dict.fromkeys(self.ATTITUDE_TOPIC_STREAMS, att), **dict.fromkeys(self.EKF_TOPIC_STREAMS, ekf)}
 
     def prearm_ok(self, now: float) -> bool:
         """SYS_STATUS.hpp: PREARM_CHECK is healthy when health_report.can_arm_mode_flags has the
