@@ -115,7 +115,10 @@ def _cmd_set_message_interval(core, link, p, replies) -> int:
     elif interval_us == 0:
         interval = link.default_interval[name]
     else:
-        interval = max(interval_us * 1e-6, core.dt)  # at most once per physics step
+        interval = core.autopilot.message_interval(interval_us)
+        if interval is None:
+            return R.MAV_RESULT_DENIED
+        interval = max(interval, core.dt)  # at most once per physics step
     link.set_interval(name, interval, core.time)
     return R.MAV_RESULT_ACCEPTED
 

@@ -105,6 +105,20 @@ def test_only_the_heartbeat_streams_until_asked():
     assert kinds.count("LOCAL_POSITION_NED") == pytest.approx(10, abs=1) and "ATTITUDE_QUATERNION" not in kinds
 
 
+def test_a_message_interval_is_whole_milliseconds_and_at_most_0_8_of_the_loop_rate():
+    """GCS_Common.cpp: set_message_interval keeps whole milliseconds and answers ACCEPTED;
+    set_ap_message_interval applies cap_message_interval (loop period / 800, truncated: 3 ms at
+    SCHED_LOOP_RATE 400). Asked for 1 kHz or 500 Hz, ATTITUDE_QUATERNION comes at 333 Hz; 4.5 ms
+    becomes 4 ms (250 Hz)."""
+    for interval_us, expected_hz in ((1000, 333), (2000, 333), (500, 333), (3000, 333), (4500, 250), (20000, 50)):
+        c = ApClient()
+        assert c.command(mav.MAV_CMD_SET_MESSAGE_INTERVAL, mav.MAVLINK_MSG_ID_ATTITUDE_QUATERNION, interval_us) == mav.MAV_RESULT_ACCEPTED
+        n = len(c.received_all)
+        c.run(1.2)
+        count = [m.get_type() for m in c.received_all[n:]].count("ATTITUDE_QUATERNION")
+        assert count / 1.2 == pytest.approx(expected_hz, abs=2), interval_us
+
+
 def test_modes_and_arming_rules():
     """GCS_Common.cpp _set_mode_common (custom-mode flag), ArduCopter/mode.cpp set_mode,
     AP_Arming_Copter.cpp (mode not armable, the RC failsafe's throttle check, the forcing magic

@@ -222,6 +222,24 @@ class ArduCopter(AutopilotProfile):
         return dict(cls.STREAMS_HZ)  # the GCS link too: a ground station asks (REQUEST_DATA_STREAM)
     LOOP_RATE = 400.0  # SCHED_LOOP_RATE
 
+    def message_interval(self, interval_us: float) -> float:
+        """GCS_MAVLINK::set_message_interval (libraries/GCS_MAVLink/GCS_Common.cpp): whole
+        milliseconds (under 1000 us 1 ms, over 60 s 60 s), ACCEPTED; set_ap_message_interval
+        then applies cap_message_interval, "It can't be greater than 0.8 * SCHED_LOOP_RATE":
+        an interval under the loop period / 800 becomes that, truncated to whole milliseconds
+        (3 ms at 400 Hz, so no stream above 333 Hz). Read in stored copies of the file; newer
+        releases are reported to answer DENIED instead, which was not read."""
+        if interval_us < 1000:
+            interval_ms = 1
+        elif interval_us > 60_000_000:
+            interval_ms = 60_000
+        else:
+            interval_ms = int(interval_us // 1000)
+        loop_us = 1e6 / self.LOOP_RATE
+        if interval_ms * 800 < loop_us:
+            interval_ms = int(loop_us / 800.0)
+        return interval_ms * 1e-3
+
     @classmethod
     def initial_params(cls, airframe) -> dict:
         """What fc-setup's hexa_offboard.param sets for the airframe (its default bridge options)."""

@@ -67,6 +67,11 @@ class AutopilotProfile:
         unlisted stream sends the simulator's truth at every due time."""
         return {}
 
+    def message_interval(self, interval_us: float) -> float | None:
+        """The send interval (s) that SET_MESSAGE_INTERVAL with param2 = interval_us > 0 sets,
+        or None to refuse it (DENIED). Here: as asked."""
+        return interval_us * 1e-6
+
     def prearm_ok(self, now: float) -> bool:
         return False
 
