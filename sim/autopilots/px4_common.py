@@ -205,6 +205,12 @@ class Px4FlightStack:
         self.rate_every = self._every(p["IMU_GYRO_RATEMAX"])
         self.pos_every = self._every(self.POSITION_RATE)
 
+    def attitude_every(self) -> int:
+        """Physics steps between attitude estimates (IMU_INTEG_RATE), as the parameters now say."""
+        if self.params.version != self._configured:
+            self.configure()
+        return self.att_every
+
     def reset(self) -> None:
         """Disarmed: integrators reset (mc_rate_control resets while disarmed)."""
         self.rate.reset_integral()
@@ -484,10 +490,7 @@ class PX4Profile(AutopilotProfile):
         filter update will be an integer multiple of IMU update", the parameter's description;
         rounding to the nearest whole sample is inferred). So at PX4's defaults, attitude is new
         at 200 Hz and position at 100 Hz, however fast the companion asks for them."""
-        stack = self.stack
-        if stack._configured != self.params.version:
-            stack.configure()
-        att = stack.att_every
+        att = self.stack.attitude_every()
         ekf = att * max(1, round(self.params["EKF2_PREDICT_US"] * 1e-6 / (att * self.core.dt)))
         return {**dict.fromkeys(self.ATTITUDE_TOPIC_STREAMS, att), **dict.fromkeys(self.EKF_TOPIC_STREAMS, ekf)}
 
