@@ -152,7 +152,6 @@ class LockstepClock:
         self._k0 = -math.inf  # the simulator's step index at our first datagram (lower bound)
         self._stamp = -math.inf  # step index of the latest telemetry stamp
         self._event = None
-        self._sock = None
         # Step markers (sim/server.py): the simulator's time at the end of each step it took on one
         # of our datagrams. The first one anchors the mapping: it answers our first datagram (the
         # simulator answers every one, in order), so the step of our n-th datagram ends at
@@ -173,10 +172,6 @@ class LockstepClock:
 
     def now(self) -> float:
         return (self._n + self._idle) * self.step
-
-    def attach(self, link) -> None:
-        transport = getattr(link, "transport", None)
-        self._sock = transport.get_extra_info("socket") if transport is not None else None
 
     def on_send(self) -> None:
         self._n += 1
@@ -223,8 +218,9 @@ class LockstepClock:
         return self._stamp >= self._k0 + self._n - 1
 
     async def wait_until(self, deadline: float) -> None:
-        import select
-
+        """Returns once the step's telemetry is in. The event loop reads the UDP link
+        (UdpLink.listen) a burst at a time (up to DRAIN_PER_CALLBACK datagrams in one callback),
+        so the datagrams the simulator sent before the awaited one have been read by then."""
         if self._event is None:
             self._event = asyncio.Event()
         if self._n == self._n_at_wait:  # nothing sent last tick (no peer yet): time still passes
@@ -247,11 +243,6 @@ class LockstepClock:
                 else:
                     self._marker_silent = markers  # a cut, or the simulator is gone
                 self._markers_absent = self._markers_absent or (first and self._marker_anchor is None)
-        # the answer is a burst of datagrams: read all that have arrived before ticking
-        for _ in range(100):
-            if self._sock is None or not select.select([self._sock], [], [], 0)[0]:
-                break
-            await asyncio.sleep(0)
 
 
 class OffboardService:
