@@ -68,6 +68,7 @@ class Link:
         self.default_interval = {n: (1.0 / hz if hz > 0 else math.inf) for n, hz in cfg.streams_hz.items()}
         self.interval = dict(self.default_interval)
         self.next_due = {n: (0.0 if math.isfinite(iv) else math.inf) for n, iv in self.interval.items()}  # a stream at 0 Hz never goes
+        self.earliest_due = min(self.next_due.values(), default=math.inf)  # of next_due: most steps send nothing
         self.last_sample = {}  # stream -> index of the data sample it last sent (profile.stream_sample_steps)
 
     def reset_parser(self) -> None:
@@ -79,6 +80,7 @@ class Link:
     def set_interval(self, name: str, interval: float, now: float) -> None:
         self.interval[name] = interval
         self.next_due[name] = now  # a new rate starts at once, as PX4 does
+        self.earliest_due = min(self.earliest_due, now)
 
     def interval_us(self, name: str) -> int:
         iv = self.interval[name]
@@ -153,7 +155,7 @@ class SimCore:
 
     def next_wakeup(self) -> float:
         """Simulated time of the next scheduled telemetry or delayed datagram."""
-        t = min((min(l.next_due.values()) for l in self.links.values()), default=math.inf)
+        t = min((l.earliest_due for l in self.links.values()), default=math.inf)
         for line in (self.rx_line, self.tx_line):
             due = line.next_due()
             if due is not None:
@@ -239,6 +241,8 @@ class SimCore:
         samples = self._sample_steps()
         step = round(now / self.dt)
         for name, lk in self.links.items():
+            if lk.earliest_due > now + 1e-9:
+                continue
             for stream, due in lk.next_due.items():
                 if due <= now + 1e-9:
                     every = samples.get(stream)
@@ -252,6 +256,7 @@ class SimCore:
                     self.send(name, telemetry.BUILDERS[stream](self, lk.encoder))
                     # Keep the phase: a late tick does not shift the whole stream.
                     lk.next_due[stream] = max(due + iv, now + 0.5 * self.dt) if not math.isinf(iv) else math.inf
+            lk.earliest_due = min(lk.next_due.values(), default=math.inf)
 
     def _update_autopilot(self) -> None:
         ap = self.autopilot

@@ -93,6 +93,7 @@ class Simulator:
         self._transports: dict = {}
         self._loop: asyncio.AbstractEventLoop | None = None
         self._stop: asyncio.Event | None = None
+        self._nap_future: asyncio.Future | None = None  # run()'s sleep, which stop() cuts short
         self._anchor_wall = 0.0
         self._anchor_sim = 0.0
         self._speed = self.core.params["SIM_SPEED"]
@@ -140,12 +141,25 @@ class Simulator:
                 if on_status is not None and self._loop.time() >= next_status:
                     next_status += interval
                     on_status(self.status_line())
-                try:
-                    await asyncio.wait_for(self._stop.wait(), timeout=delay)
-                except asyncio.TimeoutError:
-                    pass
+                await self._nap(delay)
         finally:
             self._close()
+
+    async def _nap(self, delay: float) -> None:
+        """Sleep `delay` s, or less if stop() comes: one future and one timer. (asyncio.wait_for
+        made a task, a second future and a cancellation on every wake-up, hundreds a second.)"""
+        nap = self._nap_future = self._loop.create_future()
+        timer = self._loop.call_later(delay, _resolve, nap)
+        try:
+            await nap
+        finally:
+            timer.cancel()
+            self._nap_future = None
+
+    def _request_stop(self) -> None:
+        self._stop.set()
+        if self._nap_future is not None:
+            _resolve(self._nap_future)
 
     def stop(self) -> None:
         """Ask run() to return; safe to call from any thread or a signal handler."""
@@ -158,9 +172,9 @@ class Simulator:
         except RuntimeError:
             running = None
         if running is self._loop:
-            self._stop.set()
+            self._request_stop()
         else:
-            self._loop.call_soon_threadsafe(self._stop.set)
+            self._loop.call_soon_threadsafe(self._request_stop)
 
     def _close(self) -> None:
         for t in self._transports.values():
@@ -279,6 +293,11 @@ class Simulator:
                 transport.sendto(data, addr)
             except OSError:
                 self.send_errors += 1
+
+
+def _resolve(future: asyncio.Future) -> None:
+    if not future.done():
+        future.set_result(None)
 
 
 def format_links(sim: Simulator) -> str:

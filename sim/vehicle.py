@@ -62,6 +62,8 @@ from sim.physics import Battery, Inflow, PhysicsConfig, body_drag_force, ground_
 GRAVITY_NED = (0.0, 0.0, 9.81)
 _STILL = 1e-6  # m/s (rad/s) below which a sliding (turning) vehicle counts as stopped
 _NOMINAL_PACK_V = 16.0  # what the battery attributes say when the battery is not simulated: a 4S pack
+NO_WRENCH = np.zeros(6)  # the external wrench while there is none: shared, so read-only
+NO_WRENCH.flags.writeable = False
 V_STICK = 0.01  # m/s: tool-tip sliding speed below which Coulomb friction is regularised (viscous)
 
 
@@ -121,7 +123,7 @@ class Vehicle:
         # body [tau; f] of everything but rotors and gravity over the last step: contact, scripted
         # wrenches, wind (its world force as a body force), the ground's force while landed: what
         # an external-wrench observer sees
-        self.external_wrench = np.zeros(6)
+        self.external_wrench = NO_WRENCH
         self.in_contact = False
         self._air = (0.0, 0.0, 0.0)  # world velocity of the air (the wind events')
         self._prev = None  # (omega, v, pack volts) at the start of the last step, and its length
@@ -209,6 +211,12 @@ class Vehicle:
     def crashed(self) -> bool:
         return self.crash is not None
 
+    def attitude_flat(self) -> tuple:
+        """(R row-major as 9 floats, body angular velocity as 3): the attitude part of the state
+        without building arrays, for the simulated flight controller's every-step loops."""
+        x = self.x
+        return x[0:9], x[12:15]
+
     def velocity_world(self) -> np.ndarray:
         x = self.x
         return np.array(x[0:9]).reshape(3, 3) @ np.array(x[15:18])
@@ -217,8 +225,8 @@ class Vehicle:
     def step(self, dt: float) -> None:
         self._fire_events()
         if self.crash is not None:
-            if self.in_contact or self.external_wrench.any():  # nothing is computed on a wreck
-                self.contact_wrench, self.external_wrench, self.in_contact = np.zeros(6), np.zeros(6), False
+            if self.in_contact or self.external_wrench is not NO_WRENCH:  # nothing is computed on a wreck
+                self.contact_wrench, self.external_wrench, self.in_contact = np.zeros(6), NO_WRENCH, False
             self.time += dt
             self._battery_step(dt)
             return
@@ -241,8 +249,8 @@ class Vehicle:
             if force_world.any():
                 ext[3:] += np.array(x[0:9]).reshape(3, 3).T @ force_world
             self.external_wrench = ext
-        elif self.external_wrench.any():
-            self.external_wrench = np.zeros(6)
+        elif self.external_wrench is not NO_WRENCH:  # (an identity test: ndarray.any() cost more than the rest of this)
+            self.external_wrench = NO_WRENCH
         if self.landed and not self._lifts_off(wrench, force_world):
             ground = self._slide(wrench, force_world, dt)
             # the ground's force is external too (its levelling torque is not modelled as a torque)

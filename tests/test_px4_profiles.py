@@ -337,7 +337,7 @@ def test_a_param_set_reaches_px4s_controllers_and_mav_type_the_heartbeat():
     c.send(c.pack(c.mav.param_set_encode(1, 1, b"MC_ROLL_P", 3.0, mav.MAV_PARAM_TYPE_REAL32)))
     c.send(c.pack(c.mav.param_set_encode(1, 1, b"MAV_TYPE", 2.0, mav.MAV_PARAM_TYPE_REAL32)))
     c.run(0.01)
-    c.ap.stack.run(c.core.vehicle.state, None, True)
+    c.ap.stack.run(c.core.vehicle, None, True)
     assert c.ap.stack.att.p[0] == 3.0 and c.ap.MAV_TYPE == 2
 
 

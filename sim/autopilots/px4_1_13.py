@@ -130,7 +130,7 @@ class PX4v113(PX4Profile):
             task = None if self.nav == OFFBOARD else self.own_task(now)
             if self.nav == OFFBOARD and self.ocm_kind == "body_rate":
                 self.stack.attitude_enabled = False
-            if not self.stack.run(v.state, task, self.landed):
+            if not self.stack.run(v, task, self.landed):
                 return
             s = self.stack
             thrust = -s.thrust_body[2] if math.isfinite(s.thrust_body[2]) else 0.0  # legacy mixers: x/y thrust dropped

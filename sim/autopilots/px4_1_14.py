@@ -171,19 +171,20 @@ class PX4v114(PX4Profile):
         return self.allocator
 
     def drive(self, now: float, v) -> None:
-        st = v.state
         task = None if self.nav == OFFBOARD else self.own_task(now)
         if self.nav == OFFBOARD and self.ocm_kind == "body_rate":
             self.stack.attitude_enabled = False
-        if not self.stack.run(st, task, self.landed, self._saturation):
+        if not self.stack.run(v, task, self.landed, self._saturation):
             return
         alloc = self._allocator_now()
-        control = np.concatenate([self.stack.torque, self.stack.thrust_body])
+        control = np.array((*self.stack.torque, *self.stack.thrust_body))
         actuators = alloc.allocate(control)
         self._saturation = alloc.saturation(control, actuators)
         count = alloc.B.shape[1]
-        out = motor_output(actuators, self.params["THR_MDL_FAC"], alloc.minimum < 0.0)
+        out = motor_output(actuators, self.params["THR_MDL_FAC"], alloc.reversible)
         commands = np.full(v.n, math.nan)  # a motor PX4 does not know stays off
         commands[: min(count, v.n)] = out[: v.n]
-        if not np.array_equal(commands, v.commands, equal_nan=True):
+        # Compared as bytes (every NaN here is the same quiet NaN): np.array_equal with
+        # equal_nan took longer than the rest of the allocation, on every gyro sample.
+        if commands.tobytes() != v.commands.tobytes():
             v.set_commands(commands)

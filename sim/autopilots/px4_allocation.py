@@ -71,7 +71,8 @@ class PseudoInverseAllocator:
         mix[np.abs(mix) < 1e-3] = 0.0
         self.mix = mix
         self.scale = scale
-        self.minimum = np.where(np.asarray(reversible, dtype=bool), -1.0, 0.0)
+        self.reversible = tuple(bool(r) for r in reversible)
+        self.minimum = np.where(self.reversible, -1.0, 0.0)
         self.maximum = np.ones(n)
 
     def allocate(self, control) -> np.ndarray:
@@ -86,8 +87,8 @@ class PseudoInverseAllocator:
     def saturation(self, control, actuators):
         """(positive, negative) flags of the torque axes that could not be allocated, for the rate
         controller's anti-windup (control_allocator_status)."""
-        unallocated = np.asarray(control, dtype=float)[:3] - self.allocated_control(actuators)[:3]
-        return unallocated > FLT_EPSILON, unallocated < -FLT_EPSILON
+        unallocated = (np.asarray(control, dtype=float)[:3] - self.allocated_control(actuators)[:3]).tolist()
+        return tuple(u > FLT_EPSILON for u in unallocated), tuple(u < -FLT_EPSILON for u in unallocated)
 
 
 def motor_output(actuators, thr_mdl_fac: float, reversible) -> np.ndarray:
@@ -95,8 +96,7 @@ def motor_output(actuators, thr_mdl_fac: float, reversible) -> np.ndarray:
     reversible ESC, or [0, 1] of a one-way one), NaN = off."""
     f = float(thr_mdl_fac)
     out = np.empty(len(actuators))
-    for i, control in enumerate(actuators):
-        control = float(control)
+    for i, control in enumerate(np.asarray(actuators, dtype=float).tolist()):
         if not math.isfinite(control):
             out[i] = math.nan
             continue

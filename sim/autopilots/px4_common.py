@@ -15,7 +15,7 @@ import numpy as np
 from pymavlink.dialects.v20 import common as mav
 
 from hexa_offboard.mavlink.codec import decode_attitude_target
-from hexa_offboard.se3 import rot_to_quat
+from hexa_offboard.se3 import quat_from_rot_flat, rot_to_quat
 from sim.autopilots.base import AutopilotProfile, Notice
 from sim.autopilots.px4_control import (
     AttitudeControl,
@@ -166,12 +166,12 @@ class Px4FlightStack:
         self.att = AttitudeControl()
         self.rate = RateControl()
         self.step_count = 0
-        self.rates_sp = np.zeros(3)
-        self.thrust_body = np.zeros(3)
-        self.torque = np.zeros(3)
+        self.rates_sp = (0.0, 0.0, 0.0)
+        self.thrust_body = (0.0, 0.0, 0.0)
+        self.torque = (0.0, 0.0, 0.0)
         self.attitude_enabled = True
-        self._prev_omega = np.zeros(3)
-        self._accel_lpf = np.zeros(3)
+        self._prev_omega = (0.0, 0.0, 0.0)
+        self._accel_lpf = (0.0, 0.0, 0.0)
         self._prev_vel = None
         self._vel_dot = np.zeros(3)
         self._configured = None
@@ -204,6 +204,8 @@ class Px4FlightStack:
         self.att_every = self._every(p["IMU_INTEG_RATE"])
         self.rate_every = self._every(p["IMU_GYRO_RATEMAX"])
         self.pos_every = self._every(self.POSITION_RATE)
+        self.rate_dt = self.rate_every * self.dt
+        self.dgyro_alpha = 1.0 - math.exp(-2.0 * math.pi * 30.0 * self.rate_dt)  # D-term low-pass (IMU_DGYRO_CUTOFF, unverified 30 Hz)
 
     def attitude_every(self) -> int:
         """Physics steps between attitude estimates (IMU_INTEG_RATE), as the parameters now say."""
@@ -215,28 +217,32 @@ class Px4FlightStack:
         """Disarmed: integrators reset (mc_rate_control resets while disarmed)."""
         self.rate.reset_integral()
         self.pos.reset_integral()
-        self.torque = np.zeros(3)
+        self.torque = (0.0, 0.0, 0.0)
 
     def set_attitude_setpoint(self, q, thrust_body, yawspeed=math.nan) -> None:
         self.att.set_setpoint(q, yawspeed)
-        self.thrust_body = np.asarray(thrust_body, dtype=float)
+        self.thrust_body = tuple(float(t) for t in thrust_body)
         self.attitude_enabled = True
 
     def set_rates_setpoint(self, rates, thrust_body) -> None:
-        rates = np.asarray(rates, dtype=float)
-        self.rates_sp = rates
-        self.thrust_body = np.asarray(thrust_body, dtype=float)
+        self.rates_sp = tuple(float(r) for r in rates)
+        self.thrust_body = tuple(float(t) for t in thrust_body)
         self.attitude_enabled = False
 
-    def run(self, state, task, landed: bool, allocator_saturation=None) -> bool:
-        """One physics step: the loops due now. `task` (or None: the companion's setpoints)
-        gives the position-control setpoints. True when the rate loop ran (new torque)."""
+    def run(self, vehicle, task, landed: bool, allocator_saturation=None) -> bool:
+        """One physics step of `vehicle` (sim.vehicle.Vehicle): the loops due now. `task` (or
+        None: the companion's setpoints) gives the position-control setpoints. True when the
+        rate loop ran (new torque)."""
         if self.params.version != self._configured:
             self.configure()
         k = self.step_count
         self.step_count += 1
-        q = rot_to_quat(state.R)
-        if task is not None and k % self.pos_every == 0:
+        position_due = task is not None and k % self.pos_every == 0
+        attitude_due = self.attitude_enabled and k % self.att_every == 0
+        R_flat, omega = vehicle.attitude_flat()
+        q = quat_from_rot_flat(R_flat) if position_due or attitude_due else None
+        if position_due:
+            state = vehicle.state
             vel = state.R @ state.v
             if self._prev_vel is not None:
                 dt = self.pos_every * self.dt
@@ -244,21 +250,19 @@ class Px4FlightStack:
                 self._vel_dot = self._vel_dot + a * ((vel - self._prev_vel) / dt - self._vel_dot)
             self._prev_vel = vel
             task.run(self, state, q, landed, self.pos_every * self.dt)
-        if self.attitude_enabled and k % self.att_every == 0:
+        if attitude_due:
             self.rates_sp = self.att.update(q)
         if k % self.rate_every != 0:
             return False
-        dt = self.rate_every * self.dt
-        omega = np.asarray(state.omega, dtype=float)
-        raw = (omega - self._prev_omega) / dt
+        # In Python floats, axis by axis: this runs on every gyro sample.
+        dt, alpha = self.rate_dt, self.dgyro_alpha
+        self._accel_lpf = tuple(lpf + alpha * ((w - w0) / dt - lpf) for w, w0, lpf in zip(omega, self._prev_omega, self._accel_lpf))
         self._prev_omega = omega
-        alpha = 1.0 - math.exp(-2.0 * math.pi * 30.0 * dt)  # D-term low-pass (IMU_DGYRO_CUTOFF, unverified 30 Hz)
-        self._accel_lpf = self._accel_lpf + alpha * (raw - self._accel_lpf)
         if allocator_saturation is not None:
             self.rate.set_saturation(*allocator_saturation)
-        rates_sp = np.where(np.isfinite(self.rates_sp), self.rates_sp, omega)  # NaN rate: hold the current one
+        rates_sp = [sp if math.isfinite(sp) else w for sp, w in zip(self.rates_sp, omega)]  # NaN rate: hold the current one
         torque = self.rate.update(omega, rates_sp, self._accel_lpf, dt, landed)
-        self.torque = np.where(np.isfinite(torque), torque, 0.0)
+        self.torque = tuple(t if math.isfinite(t) else 0.0 for t in torque)
         return True
 
 
@@ -458,11 +462,11 @@ class PX4Profile(AutopilotProfile):
         attitude = not mask & 128
         body_rates = not mask & 1 and not mask & 2
         thrust_body_set = bool(mask & 32)
-        thrust = np.zeros(3)
+        thrust = (0.0, 0.0, 0.0)
         if thrust_body_set and attitude:
-            thrust = np.array(f["thrust_body"], dtype=float)
+            thrust = f["thrust_body"]
         elif not mask & 64 and int(self.params["MAV_TYPE"]) in (2, 4, 13, 14, 15, 3, 19, 20, 21, 22, 23, 24, 25):
-            thrust[2] = -f["thrust"]  # fill_thrust: multicopter types; MAV_TYPE_GENERIC fills nothing
+            thrust = (0.0, 0.0, -f["thrust"])  # fill_thrust: multicopter types; MAV_TYPE_GENERIC fills nothing
         now = core.time
         if attitude:
             self.publish_ocm(now, "attitude")

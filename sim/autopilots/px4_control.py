@@ -1,5 +1,6 @@
 """PX4's multicopter control laws, as the simulated PX4 runs them (pure functions and small
-classes; numpy; quaternions (w, x, y, z) rotating body FRD into world NED, as PX4's Quatf).
+classes; quaternions (w, x, y, z) rotating body FRD into world NED, as PX4's Quatf). The
+attitude and rate loops are Python floats (they run at 200-1000 Hz), position control numpy.
 
 Each piece names the PX4 file it follows (docs/simulator.md has the table):
 
@@ -24,35 +25,46 @@ FLT_EPSILON = 1.1920929e-07
 
 
 # -- quaternion helpers (Hamilton product, as matrix::Quaternion) -------------------------------
+# In Python floats, tuples in and out: the attitude and rate loops run at 200-1000 Hz in the
+# simulated PX4, and numpy's per-call cost on 3- and 4-vectors was most of their time.
+
+NAN4 = (math.nan, math.nan, math.nan, math.nan)
 
 
-def qmul(a, b) -> np.ndarray:
+def qmul(a, b) -> tuple:
     w1, x1, y1, z1 = a
     w2, x2, y2, z2 = b
-    return np.array([
+    return (
         w1 * w2 - x1 * x2 - y1 * y2 - z1 * z2,
         w1 * x2 + x1 * w2 + y1 * z2 - z1 * y2,
         w1 * y2 - x1 * z2 + y1 * w2 + z1 * x2,
         w1 * z2 + x1 * y2 - y1 * x2 + z1 * w2,
-    ])  # fmt: skip
+    )  # fmt: skip
 
 
-def qinv(q) -> np.ndarray:
-    n2 = float(np.dot(q, q))
-    return np.array([q[0], -q[1], -q[2], -q[3]]) / n2
+def qinv(q) -> tuple:
+    w, x, y, z = q
+    n2 = w * w + x * x + y * y + z * z
+    if n2 == 0.0:
+        return NAN4
+    return (w / n2, -x / n2, -y / n2, -z / n2)
 
 
-def qnormalize(q) -> np.ndarray:
-    q = np.asarray(q, dtype=float)
-    return q / math.sqrt(float(np.dot(q, q)))
+def qnormalize(q) -> tuple:
+    """q / |q|; a zero or non-finite q gives NaN (as numpy's 0 / 0 did)."""
+    w, x, y, z = (float(c) for c in q)
+    n = math.sqrt(w * w + x * x + y * y + z * z)
+    if n == 0.0:
+        return NAN4
+    return (w / n, x / n, y / n, z / n)
 
 
-def qcanonical(q) -> np.ndarray:
+def qcanonical(q) -> tuple:
     """The same rotation with w >= 0 (matrix::Quaternion::canonical)."""
-    q = np.asarray(q, dtype=float)
-    if q[0] < 0.0 or (q[0] == 0.0 and (q[1] < 0.0 or (q[1] == 0.0 and (q[2] < 0.0 or (q[2] == 0.0 and q[3] < 0.0))))):
-        return -q
-    return q
+    w, x, y, z = q
+    if w < 0.0 or (w == 0.0 and (x < 0.0 or (x == 0.0 and (y < 0.0 or (y == 0.0 and z < 0.0))))):
+        return (-w, -x, -y, -z)
+    return (w, x, y, z)
 
 
 def dcm(q) -> np.ndarray:
@@ -64,9 +76,9 @@ def dcm(q) -> np.ndarray:
     ])  # fmt: skip
 
 
-def dcm_z(q) -> np.ndarray:
+def dcm_z(q) -> tuple:
     w, x, y, z = q
-    return np.array([2 * (x * z + w * y), 2 * (y * z - w * x), w * w - x * x - y * y + z * z])
+    return (2 * (x * z + w * y), 2 * (y * z - w * x), w * w - x * x - y * y + z * z)
 
 
 def quat_from_dcm(R) -> np.ndarray:
@@ -85,31 +97,43 @@ def quat_from_dcm(R) -> np.ndarray:
         q[0] = (R[k, j] - R[j, k]) * s
         q[j + 1] = (R[j, i] + R[i, j]) * s
         q[k + 1] = (R[k, i] + R[i, k]) * s
-    return qnormalize(q)
+    return np.array(qnormalize(q))
 
 
-def quat_between(src, dst, eps: float = 1e-5) -> np.ndarray:
+def quat_between(src, dst, eps: float = 1e-5) -> tuple:
     """matrix::Quaternion(src, dst): the shortest rotation taking src to dst."""
-    src = np.asarray(src, dtype=float)
-    dst = np.asarray(dst, dtype=float)
-    cr = np.cross(src, dst)
-    dt = float(np.dot(src, dst))
-    if np.linalg.norm(cr) < eps and dt < 0.0:
-        a = np.abs(src)
-        if a[0] < a[1]:
-            axis = np.array([1.0, 0.0, 0.0]) if a[0] < a[2] else np.array([0.0, 0.0, 1.0])
+    sx, sy, sz = src
+    dx, dy, dz = dst
+    cx, cy, cz = sy * dz - sz * dy, sz * dx - sx * dz, sx * dy - sy * dx
+    dt = sx * dx + sy * dy + sz * dz
+    if math.sqrt(cx * cx + cy * cy + cz * cz) < eps and dt < 0.0:
+        ax, ay, az = abs(sx), abs(sy), abs(sz)
+        if ax < ay:
+            axis = (1.0, 0.0, 0.0) if ax < az else (0.0, 0.0, 1.0)
         else:
-            axis = np.array([0.0, 1.0, 0.0]) if a[1] < a[2] else np.array([0.0, 0.0, 1.0])
+            axis = (0.0, 1.0, 0.0) if ay < az else (0.0, 0.0, 1.0)
         w = 0.0
-        cr = np.cross(src, axis)
+        ux, uy, uz = axis
+        cx, cy, cz = sy * uz - sz * uy, sz * ux - sx * uz, sx * uy - sy * ux
     else:
-        w = dt + math.sqrt(float(np.dot(src, src)) * float(np.dot(dst, dst)))
-    return qnormalize([w, cr[0], cr[1], cr[2]])
+        w = dt + math.sqrt((sx * sx + sy * sy + sz * sz) * (dx * dx + dy * dy + dz * dz))
+    return qnormalize((w, cx, cy, cz))
 
 
 def yaw_of(q) -> float:
-    R = dcm(q)
-    return math.atan2(R[1, 0], R[0, 0])
+    w, x, y, z = q
+    return math.atan2(2 * (x * y + w * z), 1 - 2 * (y * y + z * z))
+
+
+def _finite(v) -> bool:
+    for c in v:
+        if not math.isfinite(c):
+            return False
+    return True
+
+
+def _clip(x: float, limit: float) -> float:
+    return min(max(x, -limit), limit)  # x first: a NaN stays NaN, as np.clip keeps it
 
 
 # -- attitude ------------------------------------------------------------------------------------
@@ -121,46 +145,50 @@ class AttitudeControl:
     the weight as setProportionalGain does (so MC_YAW_P is the true yaw gain)."""
 
     def __init__(self):
-        self.p = np.array([6.5, 6.5, 2.8])
+        self.p = (6.5, 6.5, 2.8)
         self.yaw_w = 0.4
-        self.rate_limit = np.radians([220.0, 220.0, 200.0])
-        self.qd = np.array([1.0, 0.0, 0.0, 0.0])
+        self.rate_limit = tuple(math.radians(r) for r in (220.0, 220.0, 200.0))
+        self.qd = (1.0, 0.0, 0.0, 0.0)
         self.yawspeed_sp = math.nan
 
     def set_gains(self, p, yaw_weight: float, rate_limit) -> None:
         self.yaw_w = min(max(float(yaw_weight), 0.0), 1.0)
-        self.p = np.array(p, dtype=float)
+        p = [float(g) for g in p]
         if self.yaw_w > 1e-4:
-            self.p[2] /= self.yaw_w
-        self.rate_limit = np.array(rate_limit, dtype=float)
+            p[2] /= self.yaw_w
+        self.p = tuple(p)
+        self.rate_limit = tuple(float(r) for r in rate_limit)
 
     def set_setpoint(self, qd, yawspeed_sp: float = math.nan) -> None:
         # setAttitudeSetpoint normalises (main: read; v1.14: inferred). A NaN stays NaN.
-        qd = np.asarray(qd, dtype=float)
-        n = math.sqrt(float(np.dot(qd, qd)))
-        self.qd = qd / n if n > 0.0 else np.full(4, math.nan)
+        self.qd = qnormalize(qd)
         self.yawspeed_sp = yawspeed_sp
 
-    def update(self, q) -> np.ndarray:
-        q = np.asarray(q, dtype=float)
+    def update(self, q) -> tuple:
+        """The body rate setpoint (rad/s, roll pitch yaw) for the attitude q (w, x, y, z)."""
+        q = tuple(float(c) for c in q)
         qd = self.qd
-        e_z = dcm_z(q)
         e_z_d = dcm_z(qd)
-        qd_red = quat_between(e_z, e_z_d) if np.all(np.isfinite(e_z_d)) else np.full(4, math.nan)
+        qd_red = quat_between(dcm_z(q), e_z_d) if _finite(e_z_d) else NAN4
         if abs(qd_red[1]) > 1.0 - 1e-5 or abs(qd_red[2]) > 1.0 - 1e-5:
             qd_red = qd  # a 180 deg tilt error: full attitude control instead of reduced
         else:
             qd_red = qmul(qd_red, q)
-        qd_dyaw = qcanonical(qmul(qinv(qd_red), qd)) if np.all(np.isfinite(qd_red)) else np.full(4, math.nan)
+        qd_dyaw = qcanonical(qmul(qinv(qd_red), qd)) if _finite(qd_red) else NAN4
         w0 = min(max(qd_dyaw[0], -1.0), 1.0) if math.isfinite(qd_dyaw[0]) else math.nan
         w3 = min(max(qd_dyaw[3], -1.0), 1.0) if math.isfinite(qd_dyaw[3]) else math.nan
-        qd = qmul(qd_red, [math.cos(self.yaw_w * math.acos(w0)), 0.0, 0.0, math.sin(self.yaw_w * math.asin(w3))])
-        qe = qcanonical(qmul(qinv(q), qd))
-        eq = 2.0 * qe[1:]
-        rate_sp = eq * self.p
-        if math.isfinite(self.yawspeed_sp):
-            rate_sp = rate_sp + dcm(q).T[:, 2] * self.yawspeed_sp  # q.inversed().dcm_z()
-        return np.clip(rate_sp, -self.rate_limit, self.rate_limit)
+        qd = qmul(qd_red, (math.cos(self.yaw_w * math.acos(w0)), 0.0, 0.0, math.sin(self.yaw_w * math.asin(w3))))
+        _, ex, ey, ez = qcanonical(qmul(qinv(q), qd))
+        p = self.p
+        rx, ry, rz = 2.0 * ex * p[0], 2.0 * ey * p[1], 2.0 * ez * p[2]
+        yawspeed = self.yawspeed_sp
+        if math.isfinite(yawspeed):
+            w, x, y, z = q  # + q.inversed().dcm_z() * yawspeed: the world z axis in body axes
+            rx += 2 * (x * z - w * y) * yawspeed
+            ry += 2 * (y * z + w * x) * yawspeed
+            rz += (1 - 2 * (x * x + y * y)) * yawspeed
+        lim = self.rate_limit
+        return (_clip(rx, lim[0]), _clip(ry, lim[1]), _clip(rz, lim[2]))
 
 
 # -- rates ---------------------------------------------------------------------------------------
@@ -168,47 +196,50 @@ class AttitudeControl:
 
 class RateControl:
     """RateControl::update / updateIntegral. Gains per axis (roll, pitch, yaw): P, I, D already
-    multiplied by K (MC_*RATE_K), FF, integrator limit."""
+    multiplied by K (MC_*RATE_K), FF, integrator limit. Python floats per axis (it runs on every
+    gyro sample)."""
 
     def __init__(self):
-        self.p = np.zeros(3)
-        self.i = np.zeros(3)
-        self.d = np.zeros(3)
-        self.ff = np.zeros(3)
-        self.lim_int = np.zeros(3)
-        self.integral = np.zeros(3)
-        self.sat_pos = np.zeros(3, dtype=bool)
-        self.sat_neg = np.zeros(3, dtype=bool)
+        self.p = self.i = self.d = self.ff = self.lim_int = (0.0, 0.0, 0.0)
+        self.integral = [0.0, 0.0, 0.0]
+        self.sat_pos = self.sat_neg = (False, False, False)
 
     def set_gains(self, p, i, d, ff, k, lim_int) -> None:
-        k = np.asarray(k, dtype=float)
-        self.p, self.i, self.d = k * np.asarray(p, float), k * np.asarray(i, float), k * np.asarray(d, float)
-        self.ff = np.asarray(ff, dtype=float)
-        self.lim_int = np.asarray(lim_int, dtype=float)
+        k = [float(x) for x in k]
+        self.p = tuple(a * float(b) for a, b in zip(k, p))
+        self.i = tuple(a * float(b) for a, b in zip(k, i))
+        self.d = tuple(a * float(b) for a, b in zip(k, d))
+        self.ff = tuple(float(x) for x in ff)
+        self.lim_int = tuple(float(x) for x in lim_int)
 
     def reset_integral(self) -> None:
-        self.integral = np.zeros(3)
+        self.integral = [0.0, 0.0, 0.0]
 
     def set_saturation(self, positive, negative) -> None:
-        self.sat_pos = np.asarray(positive, dtype=bool)
-        self.sat_neg = np.asarray(negative, dtype=bool)
+        """Per-axis flags (any sequence of truths) of the allocator's last output."""
+        self.sat_pos, self.sat_neg = positive, negative
 
-    def update(self, rate, rate_sp, angular_accel, dt: float, landed: bool) -> np.ndarray:
-        rate_error = rate_sp - rate
-        torque = self.p * rate_error + self.integral - self.d * angular_accel + self.ff * rate_sp
-        if not landed:
-            e = rate_error.copy()
-            for k in range(3):
-                if self.sat_pos[k]:
-                    e[k] = min(e[k], 0.0)
-                if self.sat_neg[k]:
-                    e[k] = max(e[k], 0.0)
-                f = e[k] / math.radians(400.0)
-                f = max(0.0, 1.0 - f * f)
-                ri = self.integral[k] + f * self.i[k] * e[k] * dt
-                if math.isfinite(ri):
-                    self.integral[k] = min(max(ri, -self.lim_int[k]), self.lim_int[k])
-        return torque
+    def update(self, rate, rate_sp, angular_accel, dt: float, landed: bool) -> tuple:
+        """The torque setpoint (normalised, roll pitch yaw); the integral advances unless landed."""
+        integral = self.integral
+        p, i_gain, d, ff, lim = self.p, self.i, self.d, self.ff, self.lim_int
+        torque = []
+        for k in range(3):
+            sp = rate_sp[k]
+            e = sp - rate[k]
+            torque.append(p[k] * e + integral[k] - d[k] * angular_accel[k] + ff[k] * sp)
+            if landed:
+                continue
+            if self.sat_pos[k]:
+                e = min(e, 0.0)
+            if self.sat_neg[k]:
+                e = max(e, 0.0)
+            f = e / math.radians(400.0)
+            f = max(0.0, 1.0 - f * f)
+            ri = integral[k] + f * i_gain[k] * e * dt
+            if math.isfinite(ri):
+                integral[k] = min(max(ri, -lim[k]), lim[k])
+        return tuple(torque)
 
 
 # -- position ------------------------------------------------------------------------------------
