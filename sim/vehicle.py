@@ -62,7 +62,7 @@ from sim.physics import Battery, Inflow, PhysicsConfig, body_drag_force, ground_
 GRAVITY_NED = (0.0, 0.0, 9.81)
 _STILL = 1e-6  # m/s (rad/s) below which a sliding (turning) vehicle counts as stopped
 _NOMINAL_PACK_V = 16.0  # what the battery attributes say when the battery is not simulated: a 4S pack
-NO_WRENCH = np.zeros(6)  # the external wrench while there is none: shared, so read-only
+NO_WRENCH = np.zeros(6)  # the contact or external wrench while there is none: shared, so read-only
 NO_WRENCH.flags.writeable = False
 V_STICK = 0.01  # m/s: tool-tip sliding speed below which Coulomb friction is regularised (viscous)
 
@@ -170,9 +170,9 @@ class Vehicle:
         if c.shape != (self.n,):
             raise ValueError(f"expected {self.n} motor commands, got shape {c.shape}")
         self.commands = c.copy()
-        target = self.motor_map.command_to_thrust(c)  # NaN (stop) -> 0 N
+        target = self.motor_map.command_to_thrust_list(c.tolist())  # NaN (stop) -> 0 N
         for i, (_, _, _, _, k_pos, k_neg) in enumerate(self._rotors):
-            t = float(target[i])
+            t = target[i]
             if self.failed[i] or self.crash is not None:
                 w = 0.0
             elif t > 0.0:
@@ -240,7 +240,7 @@ class Vehicle:
             wrench, force_world = self._disturbances(np.array(wrench), force_world)
         if self.surfaces:
             self.contact_wrench = self._contact()
-            self.in_contact = bool(np.any(self.contact_wrench != 0.0))
+            self.in_contact = self.contact_wrench is not NO_WRENCH
             wrench = np.asarray(wrench) + self.contact_wrench
         if self._active or self.surfaces:
             # everything but the rotors (and their aerodynamics: rotor_wrench's drag, inflow,
@@ -259,7 +259,8 @@ class Vehicle:
         else:
             self.landed = False
             fw = tuple(force_world.tolist()) if self._active else None
-            self.x = self.body.step_flat(self.x, tuple(wrench), dt, fw)
+            # Python floats in: numpy's float64 scalars would make every operation of the step dearer
+            self.x = self.body.step_flat(self.x, tuple(wrench.tolist() if isinstance(wrench, np.ndarray) else wrench), dt, fw)
             if self.x[11] > 0.0:
                 self._touch_down()
                 self._prev = None
@@ -434,27 +435,34 @@ class Vehicle:
         self._air = tuple(air)
 
     def _contact(self) -> np.ndarray:
-        """The surfaces' body wrench [tau; f] on the tool tip at the current state (module doc)."""
-        x = self.x
-        R = np.array(x[0:9]).reshape(3, 3)
-        omega, v = np.array(x[12:15]), np.array(x[15:18])
-        r = self.tool_tip
-        p_t = np.array(x[9:12]) + R @ r
-        v_t = R @ (v + np.cross(omega, r))
-        F = np.zeros(3)
+        """The surfaces' body wrench [tau; f] on the tool tip at the current state (module doc);
+        NO_WRENCH when no surface touches it.
+        Python floats: it runs on every physics step while a surface exists, and numpy's
+        per-call cost on 3-vectors was most of it."""
+        r00, r01, r02, r10, r11, r12, r20, r21, r22, px, py, pz, wx, wy, wz, vx, vy, vz = self.x
+        rx, ry, rz = self.tool_tip.tolist()
+        # the tip: position p + R r, velocity R (v + omega x r), world
+        tx, ty, tz = px + r00 * rx + r01 * ry + r02 * rz, py + r10 * rx + r11 * ry + r12 * rz, pz + r20 * rx + r21 * ry + r22 * rz
+        bx, by, bz = vx + (wy * rz - wz * ry), vy + (wz * rx - wx * rz), vz + (wx * ry - wy * rx)
+        ux0, uy0, uz0 = r00 * bx + r01 * by + r02 * bz, r10 * bx + r11 * by + r12 * bz, r20 * bx + r21 * by + r22 * bz
+        Fx = Fy = Fz = 0.0
         for sf in self.surfaces.values():
-            n = np.array(sf.normal)
-            d = float((np.array(sf.point) - p_t) @ n)
+            nx, ny, nz = sf.normal
+            qx, qy, qz = sf.point
+            d = (qx - tx) * nx + (qy - ty) * ny + (qz - tz) * nz
             if d <= 0.0:
                 continue
-            vn = float(v_t @ n)
+            vn = ux0 * nx + uy0 * ny + uz0 * nz
             fn = max(0.0, sf.stiffness * d - sf.damping * vn)
-            u = v_t - vn * n
-            F += fn * n - sf.friction * fn * u / max(float(np.linalg.norm(u)), V_STICK)
-        if not F.any():
-            return np.zeros(6)
-        fb = R.T @ F
-        return np.concatenate([np.cross(r, fb), fb])
+            ux, uy, uz = ux0 - vn * nx, uy0 - vn * ny, uz0 - vn * nz  # the tip's sliding velocity
+            k = sf.friction * fn / max(math.sqrt(ux * ux + uy * uy + uz * uz), V_STICK)
+            Fx += fn * nx - k * ux
+            Fy += fn * ny - k * uy
+            Fz += fn * nz - k * uz
+        if not (Fx or Fy or Fz):
+            return NO_WRENCH
+        fx, fy, fz = r00 * Fx + r10 * Fy + r20 * Fz, r01 * Fx + r11 * Fy + r21 * Fz, r02 * Fx + r12 * Fy + r22 * Fz  # R^T F
+        return np.array((ry * fz - rz * fy, rz * fx - rx * fz, rx * fy - ry * fx, fx, fy, fz))
 
     def _disturbances(self, wrench, force_world):
         R = np.array(self.x[0:9]).reshape(3, 3)

@@ -109,10 +109,9 @@ class PX4v113(PX4Profile):
     def _pass_through(self, controls) -> np.ndarray:
         """The simple mixer: output = clamp(control, -1, 1); -1..1 spans the output's range, so a
         one-way ESC's 0..1 command is (c + 1) / 2 (inferred: mixer_module's linear mapping)."""
-        c = np.clip(np.asarray(controls[: self.n], dtype=float), -1.0, 1.0)
-        out = np.full(self.n, 0.0)
-        out[: len(c)] = c
-        return (out + 1.0) / 2.0 if self.one_way else out
+        c = [min(max(float(u), -1.0), 1.0) for u in controls[: self.n]]  # (a NaN stays NaN, as np.clip kept it)
+        c += [0.0] * (self.n - len(c))
+        return np.array([(u + 1.0) / 2.0 for u in c] if self.one_way else c)
 
     def drive(self, now: float, v) -> None:
         if self.lockdown:
