@@ -150,10 +150,20 @@ def never_stale(log, max_age_s):
     return bool(np.all(log["state_age_us"][sent] <= max_age_s * 1e6))
 
 
+def is_step_marker(data) -> bool:
+    """A lockstep simulator's step marker (sim/server.py: SYSTEM_TIME, time_unix_usec 0, alone in
+    its datagram)."""
+    msgs = new_parser().parse_buffer(data) or []
+    return len(msgs) == 1 and msgs[0].get_type() == "SYSTEM_TIME" and msgs[0].time_unix_usec == 0
+
+
 class DropoutProxy(asyncio.DatagramProtocol):
-    """Service <-> proxy <-> simulator; `blocked` drops the simulator -> service direction.
-    `delivered` counts the datagrams handed to the service (forwarded or `inject`ed);
-    `on_service_datagram(data)`, if set, sees each datagram the service sends."""
+    """Service <-> proxy <-> simulator; `blocked` drops what the simulator sends the service,
+    except its lockstep step markers (no flight controller sends them: they are the simulated
+    clock's, and with them a LockstepClock keeps exact time through a cut instead of ticking on
+    its wall-clock reply timeout, 10 ms a tick). `delivered` counts the datagrams handed to the
+    service (forwarded or `inject`ed); `on_service_datagram(data)`, if set, sees each datagram
+    the service sends."""
 
     def __init__(self, sim_addr):
         self.sim_addr = sim_addr
@@ -172,7 +182,7 @@ class DropoutProxy(asyncio.DatagramProtocol):
 
         class Up(asyncio.DatagramProtocol):
             def datagram_received(self, data, addr):
-                if outer.blocked:
+                if outer.blocked and not is_step_marker(data):
                     outer.dropped += 1
                 elif outer.client is not None:
                     outer.transport.sendto(data, outer.client)

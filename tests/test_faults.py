@@ -197,18 +197,6 @@ def after_fc_time(log, t):
     return np.nan_to_num(log["fc_time_s"], nan=-1.0) >= t
 
 
-class _CutAwareClock(PacedClock):
-    """No waiting for telemetry the proxy is dropping anyway."""
-
-    def __init__(self, step, proxy):
-        super().__init__(step)
-        self.proxy = proxy
-
-    @property
-    def REPLY_TIMEOUT_S(self):
-        return 0.0005 if self.proxy.blocked else PacedClock.REPLY_TIMEOUT_S
-
-
 SETPOINT_MESSAGES = ("SET_ACTUATOR_CONTROL_TARGET", "SET_ATTITUDE_TARGET")
 
 
@@ -298,7 +286,7 @@ def test_telemetry_dropouts_ride_through_0_3_s_and_fail_safe_after_3_s(tmp_path)
 
     with simulator(**PX4_1_14) as sim:
         proxy = DropoutProxy(sim.addresses["companion"])
-        clock = _CutAwareClock(STEP, proxy)
+        clock = PacedClock(STEP)
 
         def watch(data):
             if proxy.blocked and _actuator_datagram(data):
