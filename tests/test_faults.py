@@ -113,6 +113,42 @@ def test_lockstep_clock_maps_markers_right_however_late_the_first_one_is_read():
     assert not clock._caught_up()
 
 
+def test_lockstep_clock_rides_out_a_cut_in_the_step_markers_and_is_exact_again_after():
+    """Markers that stop mid-flight (a cut, or the simulator gone): the first wait gives up after
+    MARKER_TIMEOUT_S, every later one after REPLY_TIMEOUT_S only, and time goes on a step a tick;
+    the first marker back answers our latest datagram and the waits are exact again. (The SITL
+    dropout flights pass the markers through their cut, so this path is tested here.) Markers come
+    by loop turns, not time; a wait that used the long timeout where the short one is due fails
+    on the outer 5 s limit."""
+
+    async def main():
+        clock = LockstepClock(STEP)
+        clock.REPLY_TIMEOUT_S = 0.0
+        loop = asyncio.get_running_loop()
+
+        async def tick(marker):  # one datagram out; its marker: None, "now" or "later" (loop turns on)
+            clock.on_send()
+            n = clock._n
+            if marker == "now":
+                clock.on_step_marker(n * STEP)
+            elif marker == "later":
+                loop.call_soon(loop.call_soon, clock.on_step_marker, n * STEP)
+            await asyncio.wait_for(clock.wait_until(clock.now()), 5.0)
+            return clock._caught_up()
+
+        clock.MARKER_TIMEOUT_S = 30.0  # a marker that comes is waited for
+        assert all([await tick("later") for _ in range(3)]) and clock.now() == pytest.approx(3 * STEP)
+        clock.MARKER_TIMEOUT_S = 0.0  # the cut: the first wait gives up at once
+        assert not await tick(None) and clock._marker_silent
+        clock.MARKER_TIMEOUT_S = 30.0  # from here a long wait would hit the outer limit
+        assert not any([await tick(None) for _ in range(4)]) and clock._marker_silent
+        assert clock.now() == pytest.approx(8 * STEP)  # time went on, one step a tick
+        assert await tick("now") and not clock._marker_silent  # datagram 9's marker: back in step
+        assert all([await tick("later") for _ in range(3)]) and _marker_offset(clock) == 0
+
+    asyncio.run(main())
+
+
 def test_lockstep_clock_waits_for_the_first_marker_behind_the_first_telemetry():
     """The first reply's telemetry alone does not end the first wait while the simulator sends
     step markers: the marker that follows it anchors on the datagram it answers. Without markers
