@@ -148,6 +148,8 @@ class Simulator:
     async def _nap(self, delay: float) -> None:
         """Sleep `delay` s, or less if stop() comes: one future and one timer. (asyncio.wait_for
         made a task, a second future and a cancellation on every wake-up, hundreds a second.)"""
+        if self._stop.is_set():  # stop() came while no nap was pending (e.g. from on_status)
+            return
         nap = self._nap_future = self._loop.create_future()
         timer = self._loop.call_later(delay, _resolve, nap)
         try:

@@ -14,7 +14,7 @@ from hexa_offboard.errors import ConfigError
 from sim.autopilots import profile_class
 from sim.autopilots.px4_1_14 import PX4v114
 from sim.autopilots.px4_allocation import PseudoInverseAllocator, effectiveness_from_params, motor_output
-from sim.autopilots.px4_common import DESCEND, LAND, LOITER, OFFBOARD, POSCTL, RTL, TERMINATION, decode_custom_mode
+from sim.autopilots.px4_common import DESCEND, LAND, LOITER, OFFBOARD, POSCTL, RTL, TERMINATION, FlightTask, decode_custom_mode
 from sim.autopilots.px4_control import AttitudeControl, PositionControl, dcm, thrust_to_attitude
 from sim.client import loopback_config
 from sim.core import SimCore
@@ -132,6 +132,22 @@ def test_rate_limits_and_yaw_feed_forward():
     assert abs(rate[0]) == pytest.approx(math.radians(220))
     att.set_setpoint(_q(), yawspeed_sp=0.5)
     assert att.update(_q()) == pytest.approx([0.0, 0.0, 0.5])
+
+
+def test_the_attitude_loop_takes_over_on_the_first_step_of_a_px4_mode_after_body_rate_offboard():
+    """Body-rate OFFBOARD switches PX4's attitude loop off; the first position-task step of one of
+    its own modes sets an attitude set-point, and the attitude loop runs on that same step (both
+    are due together at 1 kHz): no stale companion rate is flown for another attitude period."""
+    c = CoreClient(dt=0.001)
+    stack = c.ap.stack
+    stack.set_rates_setpoint([0.5, 0.0, 0.0], [0.0, 0.0, -0.5])
+    assert not stack.attitude_enabled
+    task = FlightTask(LOITER, c.core.vehicle.state, c.t, None, c.core.params)
+    every = math.lcm(stack.pos_every, stack.att_every)
+    stack.step_count += -stack.step_count % every  # a step where both loops are due
+    stack.run(c.core.vehicle, task, False)
+    assert stack.attitude_enabled
+    assert stack.rates_sp != (0.5, 0.0, 0.0) and max(map(abs, stack.rates_sp)) < 0.05  # level, holding: ~0
 
 
 def test_thrust_to_attitude_tilts_into_the_thrust_and_keeps_z_only_body_thrust():

@@ -237,11 +237,10 @@ class Px4FlightStack:
             self.configure()
         k = self.step_count
         self.step_count += 1
-        position_due = task is not None and k % self.pos_every == 0
-        attitude_due = self.attitude_enabled and k % self.att_every == 0
         R_flat, omega = vehicle.attitude_flat()
-        q = quat_from_rot_flat(R_flat) if position_due or attitude_due else None
-        if position_due:
+        q = None  # the attitude as a quaternion, made only on the steps a loop needs it
+        if task is not None and k % self.pos_every == 0:
+            q = quat_from_rot_flat(R_flat)
             state = vehicle.state
             vel = state.R @ state.v
             if self._prev_vel is not None:
@@ -250,8 +249,10 @@ class Px4FlightStack:
                 self._vel_dot = self._vel_dot + a * ((vel - self._prev_vel) / dt - self._vel_dot)
             self._prev_vel = vel
             task.run(self, state, q, landed, self.pos_every * self.dt)
-        if attitude_due:
-            self.rates_sp = self.att.update(q)
+        # (after the task: its attitude set-point re-enables the attitude loop on the step a PX4
+        # mode takes over from body-rate OFFBOARD)
+        if self.attitude_enabled and k % self.att_every == 0:
+            self.rates_sp = self.att.update(q if q is not None else quat_from_rot_flat(R_flat))
         if k % self.rate_every != 0:
             return False
         # In Python floats, axis by axis: this runs on every gyro sample.
