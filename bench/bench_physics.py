@@ -22,7 +22,6 @@ from __future__ import annotations
 import os
 
 import numpy as np
-
 from pymavlink.dialects.v20 import common as mav
 
 from bench.timing import bench_main, summary_us, time_calls

@@ -119,7 +119,7 @@ class Vehicle:
         self._active: list[Event] = []  # wrench/impulse/wind events in force
         self.surfaces = {sf.name: sf for sf in surfaces}
         self.tool_tip = np.array(tool_tip, dtype=float)
-        self.contact_wrench = np.zeros(6)  # body [tau; f] the surfaces applied over the last step
+        self.contact_wrench = NO_WRENCH  # body [tau; f] the surfaces applied over the last step
         # body [tau; f] of everything but rotors and gravity over the last step: contact, scripted
         # wrenches, wind (its world force as a body force), the ground's force while landed: what
         # an external-wrench observer sees
@@ -226,7 +226,7 @@ class Vehicle:
         self._fire_events()
         if self.crash is not None:
             if self.in_contact or self.external_wrench is not NO_WRENCH:  # nothing is computed on a wreck
-                self.contact_wrench, self.external_wrench, self.in_contact = np.zeros(6), NO_WRENCH, False
+                self.contact_wrench, self.external_wrench, self.in_contact = NO_WRENCH, NO_WRENCH, False
             self.time += dt
             self._battery_step(dt)
             return
@@ -423,7 +423,7 @@ class Vehicle:
             elif ev.type == "surface_remove":
                 self.surfaces.pop(ev.name, None)
                 if not self.surfaces:
-                    self.contact_wrench = np.zeros(6)
+                    self.contact_wrench = NO_WRENCH
                     self.in_contact = False
             else:
                 self._active.append(ev)
