@@ -68,7 +68,9 @@ class Link:
         self.default_interval = {n: (1.0 / hz if hz > 0 else math.inf) for n, hz in cfg.streams_hz.items()}
         self.interval = dict(self.default_interval)
         self.next_due = {n: (0.0 if math.isfinite(iv) else math.inf) for n, iv in self.interval.items()}  # a stream at 0 Hz never goes
-        self.earliest_due = min(self.next_due.values(), default=math.inf)  # of next_due: most steps send nothing
+        # A lower bound of min(next_due), kept so that a step with nothing due skips the link
+        # (most steps): set_interval can only lower it, _telemetry makes it exact again.
+        self.earliest_due = min(self.next_due.values(), default=math.inf)
         self.last_sample = {}  # stream -> index of the data sample it last sent (profile.stream_sample_steps)
 
     def reset_parser(self) -> None:
