@@ -28,6 +28,13 @@ at 250 Hz only). For CPU and missed deadlines, the same service with HEXA_OFFBOA
 (pymavlink parses every frame, no pre-filter or socket filter), on the same loop; the CPU note
 gives the CPU per tick in microseconds (all the service's work: receiving, the tick, the wait),
 which scales to a slower board better than a percentage.
+
+sitl_<rate>hz_<loop>_cpu_wake_latency_0 (the last loop): the same flight with
+control.cpu_wake_latency_us: 0, so no CPU sleeps in an idle state slower to leave than polling
+while the service runs; its baseline is the default flight above. It is not the default set-up
+(it costs power), so the CPU targets stay judged on the default rows; the difference is what
+the machine's idle states cost each tick. Where /dev/cpu_dma_latency is not writable the row
+says so.
 """
 
 from __future__ import annotations
@@ -54,7 +61,7 @@ _LOGS_RE = re.compile(r"logs in (.+)$")
 _ACTIVE = "-> ACTIVE"
 
 
-def write_deployment(folder: str, rate: float, hover_s: float, telemetry_hz: float | None = None, fc: str | None = None) -> str:
+def write_deployment(folder: str, rate: float, hover_s: float, telemetry_hz: float | None = None, fc: str | None = None, wake_latency_us: int | None = None) -> str:
     """A deployment YAML in `folder`: config/sitl.yaml with the bench's rate, mission and ports."""
     import yaml
 
@@ -68,6 +75,8 @@ def write_deployment(folder: str, rate: float, hover_s: float, telemetry_hz: flo
     if fc is not None:  # the simulator as this firmware, and the service's output for it
         data["simulator"]["autopilot"] = fc
         data["control"]["output"] = "motors" if fc == "px4-1.13" else "attitude_thrust"
+    if wake_latency_us is not None:
+        data["control"]["cpu_wake_latency_us"] = wake_latency_us
     data["mission"] = {"takeoff": {"height_m": 1.0, "duration_s": 1.0}, "trajectory": {"type": "hover", "duration_s": hover_s}}
     data["failsafe"]["on_signal"] = "stop"  # the bench ends the flight with SIGTERM: no landing
     # a shorter hand-shake: OFFBOARD and arming are confirmed by the next heartbeat
@@ -147,12 +156,13 @@ def window_figures(log: dict, period: float, start: float, span: float) -> dict:
     }
 
 
-def fly(rate: float, flight_s: float, loop: str, naive: bool = False, rx: str | None = None, telemetry_hz: float | None = None, fc: str | None = None) -> dict:
+def fly(rate: float, flight_s: float, loop: str, naive: bool = False, rx: str | None = None, telemetry_hz: float | None = None, fc: str | None = None,
+        wake_latency_us: int | None = None) -> dict:  # fmt: skip
     """One real-time SITL flight; figures over flight_s seconds of hover (see the module doc)."""
     from hexa_offboard.flightlog import read_flight_log
 
     with tempfile.TemporaryDirectory(prefix="hexa-bench-sitl-") as folder:
-        cfg = write_deployment(folder, rate, hover_s=flight_s + 30.0, telemetry_hz=telemetry_hz, fc=fc)
+        cfg = write_deployment(folder, rate, hover_s=flight_s + 30.0, telemetry_hz=telemetry_hz, fc=fc, wake_latency_us=wake_latency_us)
         if naive:
             service_cmd = [sys.executable, "-m", "bench.bench_sitl", "--naive-service", cfg]
         else:
@@ -183,6 +193,10 @@ def fly(rate: float, flight_s: float, loop: str, naive: bool = False, rx: str | 
         finally:
             for child in (service, sim):
                 child.stop()
+        if wake_latency_us is not None:  # a figure with the request is only one if it was held
+            held = _summary(run_dir).get("cpu_wake_latency") or {}
+            if not held.get("held"):
+                raise RuntimeError(f"the CPU wake-up latency request was not held ({held.get('why_not', 'no summary')})")
         log = read_flight_log(os.path.join(run_dir, "flight.csv"))
         t_first = float(log["t_s"][np.argmax(log["mode"] == 4)])  # service time of the ACTIVE line
         try:
@@ -196,14 +210,20 @@ def fly(rate: float, flight_s: float, loop: str, naive: bool = False, rx: str | 
     return fig
 
 
-def _receive_counts(run_dir: str) -> str:
-    """What the service's summary says it received: tells a starved link from a receive-path fault."""
+def _summary(run_dir: str) -> dict:
     import json
 
     try:
         with open(os.path.join(run_dir, "summary.json")) as fh:
-            s = json.load(fh)
+            return json.load(fh)
     except (OSError, ValueError):
+        return {}
+
+
+def _receive_counts(run_dir: str) -> str:
+    """What the service's summary says it received: tells a starved link from a receive-path fault."""
+    s = _summary(run_dir)
+    if not s:
         return ""
     rx, link = s.get("rx", {}), s.get("link", {})
     bad = {k: v for k, v in rx.items() if k != "frames" and v}
@@ -264,6 +284,21 @@ def _entry(figs: dict, base: dict | None, metric: str, rx_base: dict | None = No
                     f"{figs['sim_cpu_pct']:.0f} % of a core; service waited {figs['runqueue_ms_per_s']:.0f} ms/s for a free core"}  # fmt: skip
 
 
+def _wake_latency_entry(held: dict, default: dict, rate: int) -> dict:
+    """The service's CPU with control.cpu_wake_latency_us: 0, beside the same flight without it.
+
+    Not the deployment the targets are about (config/sitl.yaml holds no request): the difference
+    is what this machine's idle states cost the service a tick (docs/performance.md "Idle states")."""
+    row = {"unit": "%core", "p99": None, "target": CPU_TARGETS.get(rate), "baseline_median": None if "failed" in default else default["cpu_pct"]}
+    if "failed" in held:
+        return {**row, "median": None, "note": "not measured: " + held["failed"]}
+    held["rate_nominal"] = rate
+    base = "" if "failed" in default else f" (without it, this run: {1e4 * default['cpu_pct'] / default['rate_hz']:.0f} us, missed {default['missed']})"
+    return {**row, "median": held["cpu_pct"], "unjudged": cpu_unjudged(held),
+            "note": f"control.cpu_wake_latency_us: 0 held (idle CPUs poll: more power): {1e4 * held['cpu_pct'] / held['rate_hz']:.0f} us of CPU per tick{base}; "
+                    f"missed deadlines {held['missed']} of {held['ticks']}; lateness p50 {held['late_p50']:.0f} us; simulator {held['sim_cpu_pct']:.0f} % of a core"}  # fmt: skip
+
+
 def cpu_unjudged(figs: dict) -> str | None:
     """Why a flight's service CPU says nothing about the target, or None: a service that did not
     keep its rate, left ACTIVE in the window (a failsafe), or skipped its commands (stale states)
@@ -304,6 +339,7 @@ def run(quick: bool = False) -> dict:
                 out[name] = _entry(figs, None if base is None or "failed" in base else base, metric, None if "failed" in rx_base else rx_base)
             if rate == 1000 and "failed" not in figs:
                 sim_all_streams = figs
+        out[f"sitl_{rate}hz_{loops[-1]}_cpu_wake_latency_0"] = _wake_latency_entry(_attempt(fly, rate, flight_s, loops[-1], wake_latency_us=0), figs, rate)
     # The simulator as a flight controller with PX4's default onboard streams (attitude 50 Hz;
     # position asked for at 50 Hz too, PX4 sends 30) under a 1 kHz command stream, 1 kHz physics.
     for fc in ("px4-1.13", "px4-1.14"):

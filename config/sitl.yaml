@@ -79,6 +79,8 @@ control:
   attitude_thrust:              # PX4's attitude gains and rate limits, as fc-setup writes them
     attitude_p: [6.5, 6.5, 2.8]         # MC_ROLL_P, MC_PITCH_P, MC_YAW_P (PX4's defaults)
     rate_max_deg_s: [360, 360, 300]     # MC_*RATE_MAX: the paper's reference turns at up to 280 deg/s
+  # cpu_wake_latency_us: 0      # hold a PM QoS request while flying: less CPU a tick on cores with deep
+                                # idle states, more power; needs root (docs/performance.md "Idle states")
 
 handshake:
   auto_offboard: true           # the simulator only; keep both false on a real vehicle

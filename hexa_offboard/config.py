@@ -229,6 +229,7 @@ CONTROL = Group("ControlConfig", "control", (
     ATTITUDE_THRUST,
     INTERACTION,
     Key.string("output", "motors", choices=OUTPUTS, machine="output", doc="what a control step becomes on the wire (hexa_offboard/outputs.py): per-motor commands, or attitude + 3-D thrust_body (PX4 v1.14+); checked against the flight controller's firmware before any setpoint"),
+    Key.integer("cpu_wake_latency_us", None, ge=0, le=1_000_000, doc="while the service runs, hold this Linux PM QoS request on /dev/cpu_dma_latency: no CPU enters an idle state slower to leave (hexa_offboard/cpulatency.py; 0: idle CPUs poll). Less CPU a tick, more power; needs write access to the node, flies without it otherwise; null: no request"),
 ), checks=(_check_gains,))
 
 HANDSHAKE = Group("HandshakeConfig", "handshake", (

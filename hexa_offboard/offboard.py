@@ -275,6 +275,7 @@ class OffboardService:
         self.mission = Mission(dep.mission, plan, ic)
         self.live = None  # live setpoints (hexa_offboard/setpoints.py), if enabled
         self.setpoint_endpoint = None
+        self.cpu_latency = None  # the PM QoS request (control.cpu_wake_latency_us), if asked for
         if dep.setpoints.enabled:
             from hexa_offboard.errors import ConfigError
             from hexa_offboard.setpoints import LiveSetpoints, bounds_from_airframe
@@ -519,6 +520,12 @@ class OffboardService:
         if self.install_signals:
             for sig in _SIGNALS:
                 loop.add_signal_handler(sig, self._on_signal, sig.name)
+        if self.dep.control.cpu_wake_latency_us is not None and isinstance(clock, RealClock):  # simulated time has no idle cores to keep
+            from hexa_offboard.cpulatency import CpuLatencyRequest
+
+            self.cpu_latency = CpuLatencyRequest(self.dep.control.cpu_wake_latency_us)
+            said = self.cpu_latency.open()
+            self._event(self.t0, "info" if self.cpu_latency.held else "warning", said)
         try:
             await self._loop()
         finally:
@@ -529,6 +536,8 @@ class OffboardService:
             self.link.close()
             if self.setpoint_endpoint is not None:
                 self.setpoint_endpoint.close()
+            if self.cpu_latency is not None:
+                self.cpu_latency.close()
             self._finish()
         return self.exit_code()
 
@@ -803,6 +812,7 @@ class OffboardService:
                          "last_estimate_body": [float(c) for c in self.observer.r_body]},
             "interaction": self._contact_stats.summary(self.contact),
             "setpoints": self.live.summary() if self.live is not None else None,
+            "cpu_wake_latency": self.cpu_latency.summary() if self.cpu_latency is not None else None,
             "run_dir": self.run_dir,
         }
 
