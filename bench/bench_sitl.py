@@ -289,13 +289,15 @@ def _wake_latency_entry(held: dict, default: dict, rate: int) -> dict:
 
     Not the deployment the targets are about (config/sitl.yaml holds no request): the difference
     is what this machine's idle states cost the service a tick (docs/performance.md "Idle states")."""
-    row = {"unit": "%core", "p99": None, "target": CPU_TARGETS.get(rate), "baseline_median": None if "failed" in default else default["cpu_pct"]}
+    row = {"unit": "%core", "p99": None, "baseline_median": None if "failed" in default else default["cpu_pct"]}  # no target: not the judged set-up
     if "failed" in held:
         return {**row, "median": None, "note": "not measured: " + held["failed"]}
     held["rate_nominal"] = rate
     base = "" if "failed" in default else f" (without it, this run: {1e4 * default['cpu_pct'] / default['rate_hz']:.0f} us, missed {default['missed']})"
-    return {**row, "median": held["cpu_pct"], "unjudged": cpu_unjudged(held),
+    unjudged = cpu_unjudged(held)
+    return {**row, "median": held["cpu_pct"],
             "note": f"control.cpu_wake_latency_us: 0 held (idle CPUs poll: more power): {1e4 * held['cpu_pct'] / held['rate_hz']:.0f} us of CPU per tick{base}; "
+                    f"issue 17's target for the default set-up: {CPU_TARGETS.get(rate, float('nan')):g} %{'; ' + unjudged if unjudged else ''}; "
                     f"missed deadlines {held['missed']} of {held['ticks']}; lateness p50 {held['late_p50']:.0f} us; simulator {held['sim_cpu_pct']:.0f} % of a core"}  # fmt: skip
 
 

@@ -4,8 +4,8 @@ Between ticks the control loop's core goes idle, and the idle state it picks dec
 next tick costs. A deep state (a power-gated core on a Jetson-class board; on a virtual machine,
 a halted vCPU that the host takes away) takes time to leave and loses the caches, so every tick
 starts cold. Measured on this project's 2-core VM (Firecracker, cpuidle driver haltpoll): the
-service at 250 Hz took 314-327 us of CPU a tick, and 208 us while 0 was held (docs/performance.md,
-"Idle states").
+service at 250 Hz took 236-372 us of CPU a tick, and 188-229 us while it held 0
+(docs/performance.md, "Idle states").
 
 While /dev/cpu_dma_latency is held open with a value written to it, the kernel keeps every CPU
 out of the idle states whose exit latency is longer (the kernel's
@@ -15,7 +15,8 @@ node gives the limit in force, the smallest request of all). 0 leaves only polli
 what rt-tests' cyclictest holds by default. The price is power: idle cores poll or stay in
 shallow states, for every process on the machine, until the request is closed.
 
-Opening the node needs write access (root, or a udev rule). When the request cannot be held the
+Opening the node needs write access (root, or a udev rule); with read access too, the limit in
+force is read back for the summary. When the request cannot be held the
 service says why once and flies without it: it is a way to spend less CPU a tick, not a safety
 function.
 """
@@ -45,8 +46,12 @@ class CpuLatencyRequest:
 
     def open(self) -> str:
         """Register the request; returns the sentence for the event log (held, or why not)."""
+        cloexec = getattr(os, "O_CLOEXEC", 0)
         try:
-            fd = os.open(self.device, os.O_RDWR | getattr(os, "O_CLOEXEC", 0))
+            try:
+                fd = os.open(self.device, os.O_RDWR | cloexec)
+            except PermissionError:  # write access is all a request needs; the read-back is a bonus
+                fd = os.open(self.device, os.O_WRONLY | cloexec)
         except OSError as exc:
             self.why_not = f"{self.device}: {exc.strerror or exc}"
             return f"CPU wake-up latency request of {self.latency_us} us not held ({self.why_not}); flying without it"
@@ -65,7 +70,7 @@ class CpuLatencyRequest:
 
     def _read_limit(self) -> int | None:
         try:
-            os.lseek(self._fd, 0, os.SEEK_SET)
+            os.lseek(self._fd, 0, os.SEEK_SET)  # a stand-in file; the kernel's node ignores it
             data = os.read(self._fd, 4)
         except OSError:
             return None

@@ -520,15 +520,17 @@ class OffboardService:
         if self.install_signals:
             for sig in _SIGNALS:
                 loop.add_signal_handler(sig, self._on_signal, sig.name)
-        if self.dep.control.cpu_wake_latency_us is not None and isinstance(clock, RealClock):  # simulated time has no idle cores to keep
-            from hexa_offboard.cpulatency import CpuLatencyRequest
-
-            self.cpu_latency = CpuLatencyRequest(self.dep.control.cpu_wake_latency_us)
-            said = self.cpu_latency.open()
-            self._event(self.t0, "info" if self.cpu_latency.held else "warning", said)
         try:
+            if self.dep.control.cpu_wake_latency_us is not None and isinstance(clock, RealClock):  # simulated time has no idle cores to keep
+                from hexa_offboard.cpulatency import CpuLatencyRequest
+
+                self.cpu_latency = CpuLatencyRequest(self.dep.control.cpu_wake_latency_us)
+                said = self.cpu_latency.open()
+                self._event(self.t0, "info" if self.cpu_latency.held else "warning", said)
             await self._loop()
         finally:
+            if self.cpu_latency is not None:  # first: it holds every CPU of the machine out of its idle states
+                self.cpu_latency.close()
             if self.install_signals:
                 for sig in _SIGNALS:
                     loop.remove_signal_handler(sig)
@@ -536,8 +538,6 @@ class OffboardService:
             self.link.close()
             if self.setpoint_endpoint is not None:
                 self.setpoint_endpoint.close()
-            if self.cpu_latency is not None:
-                self.cpu_latency.close()
             self._finish()
         return self.exit_code()
 

@@ -53,6 +53,25 @@ def test_a_node_that_cannot_be_opened_is_said_once_and_not_held(tmp_path):
     assert req.summary()["held"] is False
 
 
+def test_write_access_alone_is_enough_to_hold_the_request(tmp_path, monkeypatch):
+    """A udev rule may grant write only: the request is held, the limit just cannot be read."""
+    node = str(tmp_path / "cpu_dma_latency")
+    open(node, "wb").close()
+    real_open = os.open
+
+    def write_only(path, flags, *args):
+        if path == node and flags & os.O_RDWR:
+            raise PermissionError(13, "Permission denied", path)
+        return real_open(path, flags, *args)
+
+    monkeypatch.setattr(os, "open", write_only)
+    req = CpuLatencyRequest(3, device=node)
+    req.open()
+    assert req.held and req.limit_us is None and req.why_not is None
+    req.close()
+    assert open(node, "rb").read() == struct.pack("=i", 3)
+
+
 @pytest.mark.parametrize("bad", [-1, 2**31])
 def test_a_request_outside_what_the_kernel_takes_is_refused(bad):
     with pytest.raises(ValueError, match="0 .. 2"):
@@ -69,10 +88,12 @@ def test_the_deployment_key_is_off_by_default_and_bounded(tmp_path):
         load_deployment(write_deployment(tmp_path, base))
 
 
-def test_the_kernels_own_node_takes_the_request_and_drops_it_on_close():
+def test_the_kernels_own_node_takes_the_request():
+    """0 is the least a request can be, so the limit in force is 0 while ours is held, whatever
+    else on the machine holds one (what it is after we drop ours depends on them: not checked)."""
     node = cpulatency.DEVICE
-    if not os.access(node, os.W_OK):
-        pytest.skip(f"{node} is not writable here")
+    if not os.access(node, os.R_OK | os.W_OK):
+        pytest.skip(f"{node} is not readable and writable here")
 
     def limit():
         fd = os.open(node, os.O_RDONLY)  # a reader registers the default, which constrains nothing
@@ -81,14 +102,13 @@ def test_the_kernels_own_node_takes_the_request_and_drops_it_on_close():
         finally:
             os.close(fd)
 
-    before = limit()
     req = CpuLatencyRequest(0)
     req.open()
     try:
         assert req.held and req.limit_us == 0 and limit() == 0
     finally:
         req.close()
-    assert limit() == before
+    assert _open_fds_on(node) == 0
 
 
 def _silent_fc():
