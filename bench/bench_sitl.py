@@ -294,10 +294,11 @@ def _wake_latency_entry(held: dict, default: dict, rate: int) -> dict:
         return {**row, "median": None, "note": "not measured: " + held["failed"]}
     held["rate_nominal"] = rate
     base = "" if "failed" in default else f" (without it, this run: {1e4 * default['cpu_pct'] / default['rate_hz']:.0f} us, missed {default['missed']})"
-    unjudged = cpu_unjudged(held)
+    said = [f"issue 17's target for the default set-up: {CPU_TARGETS[rate]:g} %"] if rate in CPU_TARGETS else []
+    said += [unjudged] if (unjudged := cpu_unjudged(held)) else []
     return {**row, "median": held["cpu_pct"],
             "note": f"control.cpu_wake_latency_us: 0 held (idle CPUs poll: more power): {1e4 * held['cpu_pct'] / held['rate_hz']:.0f} us of CPU per tick{base}; "
-                    f"issue 17's target for the default set-up: {CPU_TARGETS.get(rate, float('nan')):g} %{'; ' + unjudged if unjudged else ''}; "
+                    + "".join(s + "; " for s in said) +
                     f"missed deadlines {held['missed']} of {held['ticks']}; lateness p50 {held['late_p50']:.0f} us; simulator {held['sim_cpu_pct']:.0f} % of a core"}  # fmt: skip
 
 
