@@ -41,6 +41,7 @@ An interrupted mission (a landing, a failsafe descent) lets go at once: `abort`,
 from __future__ import annotations
 
 import math
+from operator import mul
 
 import numpy as np
 
@@ -200,7 +201,7 @@ class WrenchObserver:
         else:
             lam_int = [ci * dt for ci in cmd]
             self._lam = list(cmd)
-        W = [sum(a * b for a, b in zip(row, lam_int)) for row in self._M]
+        W = [sum(map(mul, row, lam_int)) for row in self._M]  # the same products and order as a generator, 2x faster
         q00, q01, q02, q10, q11, q12, q20, q21, q22, pgx, pgy, pgz = self._prev
         # R_mid f (trapezoid of R over the interval) and the mean gyroscopic term
         fx, fy, fz = W[3], W[4], W[5]

@@ -20,7 +20,7 @@ _INV_LOG_RATIO = 1.0 / math.log(_RATIO)
 
 class Histogram:
     def __init__(self):
-        self.counts = np.zeros(_N, dtype=np.int64)
+        self.counts = [0] * _N  # a list: adding to a numpy element costs more than the rest of add()
         self.n = 0
         self.max = -math.inf
         self.total = 0.0
