@@ -29,6 +29,11 @@ import struct
 DEVICE = "/dev/cpu_dma_latency"
 
 
+def can_request() -> bool:
+    """Whether this process could hold a request (for `hexa-offboard check`, before a flight)."""
+    return os.access(DEVICE, os.W_OK)
+
+
 class CpuLatencyRequest:
     def __init__(self, latency_us: int, device: str | None = None):
         if not 0 <= latency_us <= 2**31 - 1:

@@ -14,7 +14,7 @@ import struct
 
 import pytest
 
-from hexa_offboard import cpulatency
+from hexa_offboard import cli, cpulatency
 from hexa_offboard.config import ConfigError, load_deployment
 from hexa_offboard.cpulatency import CpuLatencyRequest
 from hexa_offboard.offboard import RealClock
@@ -151,3 +151,17 @@ def test_the_service_holds_the_request_for_its_whole_run_or_flies_without_it(tmp
         assert any("warning" in line for line in events.splitlines() if "not held" in line)
     assert _open_fds_on(node) == 0  # dropped when the service stopped
     assert any("CPU wake-up latency request" in line for line in lines)
+
+
+@pytest.mark.parametrize("writable", [True, False])
+def test_check_says_before_a_flight_whether_the_request_could_be_held_here(tmp_path, monkeypatch, capsys, writable):
+    node = tmp_path / "cpu_dma_latency"
+    if writable:
+        node.write_bytes(b"")
+    monkeypatch.setattr(cpulatency, "DEVICE", str(node))
+    data = deployment_dict("udpout:127.0.0.1:9")
+    data["control"]["cpu_wake_latency_us"] = 0
+    assert cli.main(["check", "--config", write_deployment(tmp_path, data)]) == 0
+    out = capsys.readouterr().out
+    assert "CPU wake-up latency request 0 us while running" in out
+    assert ("cannot be written by this user" in out) is not writable

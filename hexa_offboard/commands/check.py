@@ -128,6 +128,13 @@ def gather(dep) -> tuple[dict, list[str]]:
             f"the mission's reference needs more than the rotors can give on {100 * (1 - feas['exact_fraction']):.1f} % of samples "
             f"(worst at t = {feas['worst_unallocated_t_s']:.2f} s): slow it down or scale it"
         )
+    wake = dep.control.cpu_wake_latency_us
+    if wake is not None:
+        from hexa_offboard.cpulatency import DEVICE, can_request
+
+        if not can_request():
+            warnings.append(f"control.cpu_wake_latency_us: {DEVICE} cannot be written by this user on this machine, so the service would fly without "
+                            "the request (run it as root, or grant write access with a udev rule)")  # fmt: skip
     a = dep.control.actuator
     info = {
         "deployment": dep.source,
@@ -166,6 +173,7 @@ def gather(dep) -> tuple[dict, list[str]]:
             "telemetry": f"{dep.telemetry.source} at {dep.telemetry.rate_hz:g} Hz (max state age {dep.telemetry.max_state_age_s * 1e3:g} ms)",
         },
         "control_rate_hz": dep.control.rate_hz,
+        "cpu_wake_latency_us": wake,
         "handshake": {"auto_offboard": dep.handshake.auto_offboard, "auto_arm": dep.handshake.auto_arm, "disarm_when_done": dep.handshake.disarm_when_done},
         "mission": {"trajectory": dep.mission.trajectory.type, "takeoff_height_m": dep.mission.takeoff_height_m, **feas},
         "failsafe": {
@@ -229,7 +237,8 @@ def _print(info: dict) -> None:
     )
     ln = info["link"]
     print(f"link {ln['connection']} ({ln['meaning']}); us {ln['ours']}, flight controller {ln['flight_controller']}; {ln['signing']}")
-    print(f"output: {ln['output']}, {ln['output_message']} at {info['control_rate_hz']:g} Hz; telemetry {ln['telemetry']}")
+    wake = "" if info["cpu_wake_latency_us"] is None else f"; CPU wake-up latency request {info['cpu_wake_latency_us']} us while running"
+    print(f"output: {ln['output']}, {ln['output_message']} at {info['control_rate_hz']:g} Hz; telemetry {ln['telemetry']}{wake}")
     h = info["handshake"]
     print(f"handshake: auto_offboard {'on' if h['auto_offboard'] else 'off'}, auto_arm {'on' if h['auto_arm'] else 'off'}, disarm when done {'on' if h['disarm_when_done'] else 'off'}")
     m = info["mission"]
