@@ -58,20 +58,22 @@ class CpuLatencyRequest:
             except PermissionError:  # write access is all a request needs; the read-back is a bonus
                 fd = os.open(self.device, os.O_WRONLY | cloexec)
         except OSError as exc:
-            self.why_not = f"{self.device}: {exc.strerror or exc}"
-            return f"CPU wake-up latency request of {self.latency_us} us not held ({self.why_not}); flying without it"
+            return self._not_held(exc)
         try:
             if os.write(fd, struct.pack("=i", self.latency_us)) != 4:
                 raise OSError(0, "short write")
         except OSError as exc:
             os.close(fd)
-            self.why_not = f"{self.device}: {exc.strerror or exc}"
-            return f"CPU wake-up latency request of {self.latency_us} us not held ({self.why_not}); flying without it"
+            return self._not_held(exc)
         self._fd = fd
         self.was_held = True
         self.limit_us = self._read_limit()
         limit = "" if self.limit_us is None else f"; limit in force {self.limit_us} us"
         return f"CPU wake-up latency request held: {self.latency_us} us{limit} (idle CPUs stay in shallow states: more power, until the service stops)"
+
+    def _not_held(self, exc: OSError) -> str:
+        self.why_not = f"{self.device}: {exc.strerror or exc}"
+        return f"CPU wake-up latency request of {self.latency_us} us not held ({self.why_not}); flying without it"
 
     def _read_limit(self) -> int | None:
         try:

@@ -2,7 +2,7 @@
 
 The request's format is checked against a regular file standing in for the device, and, where
 this process may write it, against the kernel's own /dev/cpu_dma_latency (the limit in force
-while it is held, and after it is dropped). The service holds it from before the first tick to
+while it is held). The service holds it from before the first tick to
 after the last, says so, and flies without it when the node cannot be opened.
 """
 
