@@ -7,8 +7,12 @@ small random errors about the mission's reference (take-off and the paper trajec
 whose allocation saturates are left out, so every allocation is exact, as in normal flight.
 
 - controller+allocation: GeometricController.evaluate_flat, then Allocator.allocate with the
-  gravity priority force -- the pair the 5 us target is about. Baseline: the same maths in plain
+  gravity priority force -- the pair the 3 us target is about. Baseline: the same maths in plain
   numpy (hexa_offboard.control_reference.evaluate, then M^-1 @ W with a box check).
+- controller+allocation_compiled (and _after_sleep): the same pair with its two kernels in C
+  (bench/compiled.py): what an optional compiled kernel would take off a tick. Baseline: the
+  Python pair in the same run. Not a target: the figure issue 17's decision on a compiled kernel
+  rests on (docs/performance.md, Decisions).
 - service_track_tick: OffboardService._track, the whole tracking tick of the service: state
   unpacking, reference, controller, allocation, motor map, packing SET_ACTUATOR_CONTROL_TARGET,
   the log row (the send goes to a link that only counts). Baseline: the numpy transcription of the
@@ -28,6 +32,7 @@ import time
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
+from bench import compiled
 from bench.timing import bench_main, gc_paused, summary_us, time_calls
 from hexa_offboard import control_reference
 from hexa_offboard.config import load_deployment
@@ -99,6 +104,8 @@ def run(quick: bool = False) -> dict:
     out = {"controller+allocation": summary_us(time_calls(ours, flat, repeats=reps), base_ca)}
     out["controller+allocation"]["note"] = f"evaluate_flat + allocate (exact) on the 1.5 kg hexarotor, {len(flat)} states"
     out["controller+allocation"]["target"] = 3.0  # issue 17
+    spare = OffboardService(dep, log_dir=None, out=lambda line: None)
+    out.update(compiled.rows(ours, spare, flat, reps, 150 if quick else 500))
 
     track_args = [(now, st) for now, st in cases]
     mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=191)

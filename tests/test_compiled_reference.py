@@ -1,0 +1,87 @@
+"""bench/compiled.py: the C transcription the compiled-kernel decision is measured with.
+
+Its rows are only worth anything if it computes what the service computes. These tests build
+it with this machine's compiler (skipped where there is none) and check, without timing
+anything: the same bits as the Python on normal and saturating states, a wrong constant caught,
+the refusal off its path, and rows that say why where nothing can be built.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from bench import bench_tick, compiled
+from hexa_offboard.config import load_deployment
+from hexa_offboard.offboard import OffboardService
+
+
+@pytest.fixture(scope="module")
+def service():
+    s = OffboardService(load_deployment(bench_tick.SITL_YAML), log_dir=None, out=lambda line: None)
+    s.mission.start(0.0, np.eye(4))
+    return s
+
+
+@pytest.fixture(scope="module")
+def module(tmp_path_factory):
+    try:
+        return compiled.build(str(tmp_path_factory.mktemp("compiled")))
+    except compiled.Unavailable as e:
+        pytest.skip(f"compiled reference not buildable here: {e}")
+
+
+def _flat(service, n, scale, seed):
+    """(x, r) pairs about the mission's reference: errors of `scale` (0.02 flies; 0.5 saturates)."""
+    out = []
+    for now, st in bench_tick._cases(service, n, seed=seed):
+        x = (*st.R.ravel().tolist(), *st.p.tolist(), *(scale / 0.02 * st.omega).tolist(), *(scale / 0.02 * st.v).tolist())
+        out.append((tuple(x), service.mission.reference_flat(now)))
+    return out
+
+
+def test_same_bits_as_the_python_on_flying_and_saturating_states(service, module):
+    compiled.configure(module, service.controller, service.step.allocator)
+    flying = compiled.check_identical(module, service.controller, service.step.allocator, _flat(service, 300, 0.02, 1))
+    hard = _flat(service, 300, 2.0, 2)
+    compiled.check_identical(module, service.controller, service.step.allocator, hard)
+    assert flying > 250  # the exact path was compared, not only the "outside the box" answer
+    outside = sum(service.step.allocator._exact_fn(*service.controller.evaluate_flat(x, r)[0]) is None for x, r in hard)
+    assert outside > 0  # and so was the box check's refusal
+
+
+def test_a_wrong_constant_is_caught(service, module):
+    c, al = service.controller, service.step.allocator
+    compiled.configure(module, c, al)
+    module.setup((float(c.mass), float(c._kp2) * (1 + 1e-15), *c._Hd, *c._Jd, *c._Kd_diag, float(c._g[2]), float(c._half_trK)),
+                 al._P.tolist(), [int(i) for i in al._act], al._lo.tolist(), al._hi.tolist(), int(al.n_rotors))  # fmt: skip
+    with pytest.raises(AssertionError, match="controller"):
+        compiled.check_identical(module, c, al, _flat(service, 50, 0.02, 3))
+    compiled.configure(module, c, al)
+
+
+def test_bad_arguments_are_refused(service, module):
+    compiled.configure(module, service.controller, service.step.allocator)
+    x, r = _flat(service, 1, 0.02, 4)[0]
+    with pytest.raises(TypeError):
+        module.evaluate_flat(x[:17], r)
+    with pytest.raises(TypeError):
+        module.evaluate_flat(x, list(r))
+    with pytest.raises(TypeError):
+        module.exact(1.0, 2.0)
+    assert module.exact(*([float("nan")] * 6)) is None  # NaN fails the box check, as in Python
+
+
+def test_off_its_path_it_refuses(service, module, monkeypatch):
+    monkeypatch.setattr(service.controller, "_Kdiag", False)
+    with pytest.raises(compiled.Unavailable, match="diagonal"):
+        compiled.configure(module, service.controller, service.step.allocator)
+
+
+def test_without_a_compiler_the_rows_say_why(service, monkeypatch):
+    real = compiled.sysconfig.get_config_var
+    monkeypatch.setattr(compiled.sysconfig, "get_config_var", lambda k: "/nonexistent/cc" if k == "CC" else real(k))
+    rows = compiled.rows(lambda x, r, R: None, service, [], reps=1, n_sleep=1)
+    assert set(rows) == {"controller+allocation_compiled", "controller+allocation_compiled_after_sleep"}
+    for row in rows.values():
+        assert row["median"] is None and row["note"].startswith("not measured: no C compiler")
