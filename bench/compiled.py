@@ -104,21 +104,26 @@ def rows(python_pair, service, flat, reps: int, n_sleep: int, period: float = 0.
     deployment: its allocator's exact function is swapped for the compiled one."""
     names = ("controller+allocation_compiled", "controller+allocation_compiled_after_sleep")
     ctrl, step = service.controller, service.step
+    def not_measured(why: str) -> dict:
+        return {n: {"median": None, "p99": None, "unit": "us", "baseline_median": None, "note": f"not measured: {why}"} for n in names}
+
     with tempfile.TemporaryDirectory(prefix="hexa-compiled-") as tmp:
         try:
             module = build(tmp)
             configure(module, ctrl, step.allocator)
         except Unavailable as e:
-            return {n: {"median": None, "p99": None, "unit": "us", "baseline_median": None, "note": f"not measured: {e}"} for n in names}
-    exact = check_identical(module, ctrl, step.allocator, flat)
+            return not_measured(str(e))
+    try:
+        exact = check_identical(module, ctrl, step.allocator, flat)
+    except AssertionError as e:  # the Python changed: the reference times something else now
+        return not_measured(f"the compiled reference no longer matches the Python ({e}); update {os.path.basename(SOURCE)}")
     step.allocator._exact_fn = module.exact  # only this spare service: the glue stays Python
 
     def compiled_pair(x, r, R):
         return step.allocate(x, module.evaluate_flat(x, r)[0])
 
-    for x, r, R in flat:  # the swapped allocator gives the same result objects' floats
-        if compiled_pair(x, r, R).thrust_list != python_pair(x, r, R).thrust_list:
-            raise AssertionError("the compiled pair's thrusts differ from the Python pair's")
+    if any(compiled_pair(*c).thrust_list != python_pair(*c).thrust_list for c in flat):
+        return not_measured("the compiled pair's thrusts differ from the Python pair's")
     warm = time_calls(compiled_pair, flat, repeats=reps)
     base = time_calls(python_pair, flat, repeats=reps)
     py_slept, c_slept = _after_sleep_pair(python_pair, compiled_pair, flat, n_sleep, period)

@@ -85,3 +85,21 @@ def test_without_a_compiler_the_rows_say_why(service, monkeypatch):
     assert set(rows) == {"controller+allocation_compiled", "controller+allocation_compiled_after_sleep"}
     for row in rows.values():
         assert row["median"] is None and row["note"].startswith("not measured: no C compiler")
+
+
+def test_a_reference_that_no_longer_matches_is_not_timed(service, monkeypatch):
+    """If the controller changes and the C is not updated, the rows say so instead of timing it."""
+    evaluate = service.controller.evaluate_flat
+
+    def changed(x, r):
+        w, *rest = evaluate(x, r)
+        return ((w[0] * 2.0, *w[1:]), *rest)
+
+    pair = lambda x, r, R: service.step.allocate(x, changed(x, r)[0])  # noqa: E731
+    spare = OffboardService(load_deployment(bench_tick.SITL_YAML), log_dir=None, out=lambda line: None)
+    monkeypatch.setattr(spare.controller, "evaluate_flat", changed)
+    rows = compiled.rows(pair, spare, [(x, r, None) for x, r in _flat(service, 20, 0.02, 5)], reps=1, n_sleep=1)
+    if rows["controller+allocation_compiled"]["note"].startswith("not measured: no"):
+        pytest.skip(rows["controller+allocation_compiled"]["note"])
+    for row in rows.values():
+        assert row["median"] is None and "no longer matches" in row["note"]
