@@ -24,6 +24,7 @@ import time
 import numpy as np
 
 from bench.timing import gc_paused, summary_us, time_calls
+from hexa_offboard.offboard import _set_timer_slack
 
 SOURCE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "compiled_reference.c")
 # -ffp-contract=off: no fused multiply-add, which Python's float arithmetic never does, so the
@@ -85,6 +86,7 @@ def check_identical(module, controller, allocator, flat) -> int:
 def _after_sleep_pair(fa, fb, args_list, n: int, period: float) -> tuple[np.ndarray, np.ndarray]:
     """fa and fb, each timed right after its own sleep of `period`, alternating: both see the
     same machine at the same moments."""
+    _set_timer_slack()  # as the service sleeps (and bench_tick's own after-sleep row)
     clock = time.perf_counter_ns
     ta, tb = np.empty(n), np.empty(n)
     with gc_paused():
@@ -104,6 +106,7 @@ def rows(python_pair, service, flat, reps: int, n_sleep: int, period: float = 0.
     deployment: its allocator's exact function is swapped for the compiled one."""
     names = ("controller+allocation_compiled", "controller+allocation_compiled_after_sleep")
     ctrl, step = service.controller, service.step
+
     def not_measured(why: str) -> dict:
         return {n: {"median": None, "p99": None, "unit": "us", "baseline_median": None, "note": f"not measured: {why}"} for n in names}
 
