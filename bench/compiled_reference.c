@@ -16,37 +16,56 @@ static double m, kp2, k00, k11, k22, J00, J11, J22, D0, D1, D2, D3, D4, D5, Gz, 
 static double P[MAX_ROTORS][6], lo_[MAX_ROTORS], hi_[MAX_ROTORS];
 static int act_[MAX_ROTORS], nact = -1, nrot;
 
-/* setup(constants 16-tuple, P rows, active rotor indices, lo, hi, n_rotors) */
+/* setup(constants 16-tuple, P rows, active rotor indices, lo, hi, n_rotors): everything is
+   converted and checked into locals first, so a refused call leaves the previous set-up whole. */
 static PyObject *setup(PyObject *self, PyObject *args) {
     PyObject *c, *Pl, *act, *lo, *hi;
     int n;
     if (!PyArg_ParseTuple(args, "O!O!O!O!O!i", &PyTuple_Type, &c, &PyList_Type, &Pl, &PyList_Type, &act,
                           &PyList_Type, &lo, &PyList_Type, &hi, &n))
         return NULL;
-    double *dst[] = {&m, &kp2, &k00, &k11, &k22, &J00, &J11, &J22, &D0, &D1, &D2, &D3, &D4, &D5, &Gz, &half_trK};
     Py_ssize_t na = PyList_GET_SIZE(act);
     if (PyTuple_GET_SIZE(c) != 16 || na > MAX_ROTORS || n < na || n > MAX_ROTORS || PyList_GET_SIZE(Pl) != na ||
         PyList_GET_SIZE(lo) != na || PyList_GET_SIZE(hi) != na) {
-        PyErr_SetString(PyExc_ValueError, "setup: 16 constants, at most 12 rotors");
+        PyErr_SetString(PyExc_ValueError, "setup: 16 constants, at most 12 rotors, one P row and limit per active rotor");
         return NULL;
     }
-    for (int i = 0; i < 16; i++) *dst[i] = PyFloat_AsDouble(PyTuple_GET_ITEM(c, i));
-    for (Py_ssize_t k = 0; k < na; k++) {
-        PyObject *row = PyList_GET_ITEM(Pl, k);
+    double k[16], Pn[MAX_ROTORS][6], lon[MAX_ROTORS], hin[MAX_ROTORS];
+    int actn[MAX_ROTORS];
+    for (int i = 0; i < 16; i++) {
+        k[i] = PyFloat_AsDouble(PyTuple_GET_ITEM(c, i));
+        if (k[i] == -1.0 && PyErr_Occurred()) return NULL;
+    }
+    for (Py_ssize_t r = 0; r < na; r++) {
+        PyObject *row = PyList_GET_ITEM(Pl, r);
         if (!PyList_Check(row) || PyList_GET_SIZE(row) != 6) {
             PyErr_SetString(PyExc_ValueError, "setup: P rows must be lists of 6");
             return NULL;
         }
-        act_[k] = (int)PyLong_AsLong(PyList_GET_ITEM(act, k));
-        if (act_[k] < 0 || act_[k] >= n) {
+        long idx = PyLong_AsLong(PyList_GET_ITEM(act, r));
+        if (idx == -1 && PyErr_Occurred()) return NULL;
+        if (idx < 0 || idx >= n) {
             PyErr_SetString(PyExc_ValueError, "setup: rotor index out of range");
             return NULL;
         }
-        lo_[k] = PyFloat_AsDouble(PyList_GET_ITEM(lo, k));
-        hi_[k] = PyFloat_AsDouble(PyList_GET_ITEM(hi, k));
-        for (int j = 0; j < 6; j++) P[k][j] = PyFloat_AsDouble(PyList_GET_ITEM(row, j));
+        actn[r] = (int)idx;
+        lon[r] = PyFloat_AsDouble(PyList_GET_ITEM(lo, r));
+        if (lon[r] == -1.0 && PyErr_Occurred()) return NULL;
+        hin[r] = PyFloat_AsDouble(PyList_GET_ITEM(hi, r));
+        if (hin[r] == -1.0 && PyErr_Occurred()) return NULL;
+        for (int j = 0; j < 6; j++) {
+            Pn[r][j] = PyFloat_AsDouble(PyList_GET_ITEM(row, j));
+            if (Pn[r][j] == -1.0 && PyErr_Occurred()) return NULL;
+        }
     }
-    if (PyErr_Occurred()) return NULL;
+    double *dst[] = {&m, &kp2, &k00, &k11, &k22, &J00, &J11, &J22, &D0, &D1, &D2, &D3, &D4, &D5, &Gz, &half_trK};
+    for (int i = 0; i < 16; i++) *dst[i] = k[i];
+    for (Py_ssize_t r = 0; r < na; r++) {
+        act_[r] = actn[r];
+        lo_[r] = lon[r];
+        hi_[r] = hin[r];
+        for (int j = 0; j < 6; j++) P[r][j] = Pn[r][j];
+    }
     nact = (int)na;
     nrot = n;
     Py_RETURN_NONE;
@@ -61,8 +80,9 @@ static int unpack(PyObject *t, double *v, Py_ssize_t n, const char *what) {
     for (Py_ssize_t i = 0; i < n; i++) {
         PyObject *o = PyTuple_GET_ITEM(t, i);
         v[i] = PyFloat_CheckExact(o) ? PyFloat_AS_DOUBLE(o) : PyFloat_AsDouble(o);
+        if (v[i] == -1.0 && PyErr_Occurred()) return -1;
     }
-    return PyErr_Occurred() ? -1 : 0;
+    return 0;
 }
 
 static PyObject *evaluate_flat(PyObject *self, PyObject *const *a, Py_ssize_t n) {
