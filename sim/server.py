@@ -3,10 +3,18 @@
 Pacing (config `pacing.mode`):
 
 * realtime: simulated time follows the wall clock times `speed` (SIM_SPEED, changeable at run
-  time). Before a datagram is handed to the core, the core is brought up to the present, so the
-  datagram is stamped with the simulated time it arrived at. If the computer cannot keep up
-  (more than MAX_LAG simulated seconds behind), the simulation slows down instead of jumping:
-  `overruns` counts those moments.
+  time). The simulator wakes when telemetry or a delayed datagram is due, and at least every
+  MAX_SLEEP; it does not wake for each datagram that arrives. At each wake-up it reads every
+  link's socket (_PolledLink) and hands the core what came, oldest first, each after bringing
+  the core up to the moment it arrived (the kernel's receive stamp, SO_TIMESTAMPNS): so each
+  datagram is stamped with the simulated time it arrived at and acts on the same physics steps
+  as if the simulator had woken for it. Only the replies wait: they go out at that wake-up, at
+  most MAX_SLEEP later (PX4 sends from its MAVLink main loop, which runs at most every 1.5 ms,
+  MAVLINK_MIN_INTERVAL in src/modules/mavlink/mavlink_main.h, so a real reply is not instant
+  either). A 1 kHz command stream then costs no wake-ups of its own: at 1 kHz physics as
+  px4-1.14 it took 40-41 % of a core against 51-56 % read on arrival (docs/performance.md).
+  If the computer cannot keep up (more than MAX_LAG simulated seconds behind), the simulation
+  slows down instead of jumping: `overruns` counts those moments.
 * lockstep: simulated time advances only when a datagram arrives on `lockstep_link` (the
   companion link by default): every such datagram advances it by exactly `lockstep_step`, after
   the datagram has been handed to the core. Nothing else moves time, so a given sequence of
@@ -21,17 +29,22 @@ Pacing (config `pacing.mode`):
 from __future__ import annotations
 
 import asyncio
+import socket
 import time
 from dataclasses import dataclass, field
+from operator import itemgetter
 
 import numpy as np
 
 from hexa_offboard.errors import HexaError
+from hexa_offboard.mavlink.connection import SO_TIMESTAMPNS, TIMESTAMP_SPACE, kernel_stamp
 from sim.config import SimConfig
 from sim.core import SimCore
 
 MAX_LAG = 0.2  # s of simulated time the realtime pacer may fall behind before it slows down
-MAX_SLEEP = 0.005  # s; the pacer wakes at least this often
+MAX_SLEEP = 0.005  # s; the pacer wakes at least this often (realtime: how long a datagram may wait)
+READ_PER_WAKE = 256  # datagrams read per link per wake-up: a flood cannot hold the pacer
+MAX_DATAGRAM = 65535
 
 
 @dataclass(frozen=True)
@@ -63,7 +76,62 @@ class Snapshot:
     surfaces: tuple = ()  # the surfaces present now (sim.config.Surface)
 
 
+class _PolledLink:
+    """Realtime pacing: a link's own non-blocking UDP socket, read by the pacer at its wake-ups
+    (`read`) instead of by an event-loop callback that wakes the simulator for every datagram.
+    Sends like a transport (`sendto`; an OSError is the caller's to count)."""
+
+    def __init__(self, sock: socket.socket):
+        self.sock = sock
+        try:  # the kernel stamps each datagram's arrival; read() may come up to MAX_SLEEP later
+            sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+            self.stamped = True
+        except OSError:
+            self.stamped = False
+
+    @classmethod
+    async def bind(cls, loop, address) -> "_PolledLink":
+        host, port = address
+        family, _, proto, _, addr = (await loop.getaddrinfo(host, port, type=socket.SOCK_DGRAM))[0]
+        sock = socket.socket(family, socket.SOCK_DGRAM, proto)
+        try:
+            sock.setblocking(False)
+            sock.bind(addr)
+        except OSError:
+            sock.close()
+            raise
+        return cls(sock)
+
+    def read(self, name: str, limit: int, now: float, realtime_to_now: float, out: list) -> int:
+        """Append (arrival, name, data, addr) for up to `limit` waiting datagrams to `out`:
+        arrival in the clock of `now`, from the kernel's stamp (CLOCK_REALTIME) shifted by
+        `realtime_to_now`, never later than `now`. Returns the OSErrors met (ICMP errors)."""
+        recvmsg, stamped, errors = self.sock.recvmsg, self.stamped, 0
+        for _ in range(limit):
+            try:
+                data, anc, _, addr = recvmsg(MAX_DATAGRAM, TIMESTAMP_SPACE if stamped else 0)
+            except (BlockingIOError, InterruptedError):
+                break
+            except OSError:  # e.g. port unreachable from an earlier send (asyncio: error_received)
+                errors += 1
+                continue
+            arrival = min(kernel_stamp(anc[0][2]) + realtime_to_now, now) if anc else now
+            out.append((arrival, name, data, addr))
+        return errors
+
+    def sendto(self, data, addr) -> None:
+        self.sock.sendto(data, addr)
+
+    def get_extra_info(self, name: str):
+        return self.sock.getsockname() if name == "sockname" else None
+
+    def close(self) -> None:
+        self.sock.close()
+
+
 class _LinkProtocol(asyncio.DatagramProtocol):
+    """Lockstep pacing: the event loop hands over each datagram as it arrives."""
+
     def __init__(self, sim: "Simulator", name: str):
         self.sim = sim
         self.name = name
@@ -111,9 +179,12 @@ class Simulator:
         self._stop = asyncio.Event()
         for link in self.config.links:
             try:
-                transport, _ = await self._loop.create_datagram_endpoint(
-                    lambda name=link.name: _LinkProtocol(self, name), local_addr=link.bind
-                )
+                if self.lockstep:  # every datagram on the lockstep link moves time: read each at once
+                    transport, _ = await self._loop.create_datagram_endpoint(
+                        lambda name=link.name: _LinkProtocol(self, name), local_addr=link.bind
+                    )
+                else:
+                    transport = await _PolledLink.bind(self._loop, link.bind)
             except OSError as exc:
                 self._close()
                 raise HexaError(f"link '{link.name}': cannot bind {link.bind[0]}:{link.bind[1]}: {exc.strerror or exc}") from None
@@ -133,6 +204,7 @@ class Simulator:
             self._flush()
             while not self._stop.is_set():
                 if not self.lockstep:
+                    self._receive_arrived()
                     self._catch_up()
                     wake = self.core.next_wakeup()
                     delay = min(MAX_SLEEP, max(0.0, (wake - self.core.time) / self._speed))
@@ -247,6 +319,28 @@ class Simulator:
             target = self._anchor_sim
         self._advance(target)
 
+    def _receive_arrived(self) -> None:
+        """Realtime: hand the core what arrived on any link since the last wake-up, oldest
+        first, each after advancing the core to the simulated time it arrived (at most MAX_LAG
+        ahead of where the core is: _catch_up deals with a simulator that fell behind)."""
+        now = self._loop.time()
+        realtime_to_now = now - time.time()
+        arrived: list = []
+        for name, link in self._transports.items():
+            self.send_errors += link.read(name, READ_PER_WAKE, now, realtime_to_now, arrived)
+        if not arrived:
+            return
+        t0 = time.perf_counter()
+        arrived.sort(key=itemgetter(0))  # stable: one link's datagrams keep their order
+        core = self.core
+        limit = core.time + MAX_LAG
+        for arrival, name, data, addr in arrived:
+            at = min(self._anchor_sim + (arrival - self._anchor_wall) * self._speed, limit)
+            if at > core.time:
+                core.advance(at)
+            core.receive(name, data, addr)
+        self._busy += time.perf_counter() - t0
+
     def _advance(self, until: float) -> None:
         t0 = time.perf_counter()
         if self.config.signing.enabled:
@@ -263,10 +357,9 @@ class Simulator:
             self._busy, self._busy_since = 0.0, t1
 
     def _on_datagram(self, link: str, data: bytes, addr) -> None:
-        if not self.lockstep:
-            self._catch_up()
+        """Lockstep: a datagram, handed over as it arrives (realtime reads at its wake-ups)."""
         self.core.receive(link, data, addr)
-        if self.lockstep and link == self.config.lockstep_link:
+        if link == self.config.lockstep_link:
             self._advance(self.core.time + self.config.lockstep_step)
             self._send_step_marker(link, addr)
         else:
