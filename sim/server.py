@@ -11,8 +11,9 @@ Pacing (config `pacing.mode`):
   as if the simulator had woken for it. Only the replies wait: they go out at that wake-up, at
   most MAX_SLEEP later (PX4 sends from its MAVLink main loop, which runs at most every 1.5 ms,
   MAVLINK_MIN_INTERVAL in src/modules/mavlink/mavlink_main.h, so a real reply is not instant
-  either). A 1 kHz command stream then costs no wake-ups of its own: at 1 kHz physics as
-  px4-1.14 it took 40-41 % of a core against 51-56 % read on arrival (docs/performance.md).
+  either). A 1 kHz command stream then costs no wake-ups of its own: as px4-1.14 with 1 kHz
+  physics and PX4's default streams the simulator took 30 % of a core against 38-40 % when it
+  read on arrival (docs/performance.md, "The simulator reads its links at its wake-ups").
   If the computer cannot keep up (more than MAX_LAG simulated seconds behind), the simulation
   slows down instead of jumping: `overruns` counts those moments.
 * lockstep: simulated time advances only when a datagram arrives on `lockstep_link` (the
