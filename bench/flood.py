@@ -148,18 +148,11 @@ def _flooder(argv: list[str]) -> int:
 
 
 def _sim_with_reuseport(argv: list[str]) -> int:
-    """`python -m bench.flood --sim ARGS`: `python -m sim ARGS` with SO_REUSEPORT on its sockets
-    (asyncio's create_datagram_endpoint(reuse_port=True)), so that the flooder can share the port."""
-    import asyncio.base_events as be
+    """`python -m bench.flood --sim ARGS`: `python -m sim ARGS` with SO_REUSEPORT on its links'
+    sockets (sim.server.REUSE_PORT), so that the flooder can share the port."""
+    import sim.server
 
-    original = be.BaseEventLoop.create_datagram_endpoint
-
-    async def with_reuse_port(self, factory, local_addr=None, remote_addr=None, **kw):
-        if local_addr is not None:
-            kw.setdefault("reuse_port", True)
-        return await original(self, factory, local_addr=local_addr, remote_addr=remote_addr, **kw)
-
-    be.BaseEventLoop.create_datagram_endpoint = with_reuse_port
+    sim.server.REUSE_PORT = True
     from sim.cli import main
 
     return main(argv)

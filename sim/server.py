@@ -5,17 +5,22 @@ Pacing (config `pacing.mode`):
 * realtime: simulated time follows the wall clock times `speed` (SIM_SPEED, changeable at run
   time). The simulator wakes when telemetry or a delayed datagram is due, and at least every
   MAX_SLEEP; it does not wake for each datagram that arrives. At each wake-up it reads every
-  link's socket (_PolledLink) and hands the core what came, oldest first, each after bringing
-  the core up to the moment it arrived (the kernel's receive stamp, SO_TIMESTAMPNS): so each
-  datagram is stamped with the simulated time it arrived at and acts on the same physics steps
-  as if the simulator had woken for it. Only the replies wait: they go out at that wake-up, at
-  most MAX_SLEEP later (PX4 sends from its MAVLink main loop, which runs at most every 1.5 ms,
-  MAVLINK_MIN_INTERVAL in src/modules/mavlink/mavlink_main.h, so a real reply is not instant
-  either). A 1 kHz command stream then costs no wake-ups of its own: as px4-1.14 with 1 kHz
-  physics and PX4's default streams the simulator took 30 % of a core against 38-40 % when it
-  read on arrival (docs/performance.md, "The simulator reads its links at its wake-ups").
-  If the computer cannot keep up (more than MAX_LAG simulated seconds behind), the simulation
-  slows down instead of jumping: `overruns` counts those moments.
+  link's socket (_PolledLink) and hands the core what came, oldest first across links, each
+  after bringing the core up to the moment it arrived (the kernel's receive stamp,
+  SO_TIMESTAMPNS). So a datagram acts on the same physics steps as when the simulator woke for
+  each one, and its simulated stamp is the same to within one physics step (it used to be the
+  moment the event loop got to the datagram, now it is the kernel's: earlier by that wake-up's
+  latency). Only replies wait: they leave at that wake-up, one pacing sleep later at most
+  (MAX_SLEEP, longer when the machine wakes the simulator late). A real PX4 does not reply at
+  once either: its MAVLink main loop sleeps between passes, 1.5 ms at the least
+  (MAVLINK_MIN_INTERVAL in src/modules/mavlink/mavlink_main.h). TIMESYNC is the exception
+  there (answered at once from its receiver thread); here its answer waits for the wake-up too,
+  which adds to a round trip measured with it. A 1 kHz command stream now costs no wake-ups of
+  its own: as px4-1.14 with 1 kHz physics and PX4's default streams the simulator took 30 % of
+  a core against 38-40 % when it read on arrival (docs/performance.md, "The simulator reads its
+  links at its wake-ups"). If the computer cannot keep up (more than MAX_LAG simulated seconds
+  behind), the simulation slows down instead of jumping: `overruns` counts those moments, and
+  datagrams that arrived during the backlog are taken at the core's time.
 * lockstep: simulated time advances only when a datagram arrives on `lockstep_link` (the
   companion link by default): every such datagram advances it by exactly `lockstep_step`, after
   the datagram has been handed to the core. Nothing else moves time, so a given sequence of
@@ -44,6 +49,7 @@ from sim.core import SimCore
 
 MAX_LAG = 0.2  # s of simulated time the realtime pacer may fall behind before it slows down
 MAX_SLEEP = 0.005  # s; the pacer wakes at least this often (realtime: how long a datagram may wait)
+REUSE_PORT = False  # SO_REUSEPORT on the links' sockets (bench/flood.py shares the port)
 READ_PER_WAKE = 256  # datagrams read per link per wake-up: a flood cannot hold the pacer
 MAX_DATAGRAM = 65535
 
@@ -97,6 +103,8 @@ class _PolledLink:
         sock = socket.socket(family, socket.SOCK_DGRAM, proto)
         try:
             sock.setblocking(False)
+            if REUSE_PORT:
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEPORT, 1)
             sock.bind(addr)
         except OSError:
             sock.close()
@@ -113,9 +121,9 @@ class _PolledLink:
                 data, anc, _, addr = recvmsg(MAX_DATAGRAM, TIMESTAMP_SPACE if stamped else 0)
             except (BlockingIOError, InterruptedError):
                 break
-            except OSError:  # e.g. port unreachable from an earlier send (asyncio: error_received)
+            except OSError:  # counted as asyncio's error_received did; read again next wake-up
                 errors += 1
-                continue
+                break
             arrival = min(kernel_stamp(anc[0][2]) + realtime_to_now, now) if anc else now
             out.append((arrival, name, data, addr))
         return errors
@@ -182,7 +190,7 @@ class Simulator:
             try:
                 if self.lockstep:  # every datagram on the lockstep link moves time: read each at once
                     transport, _ = await self._loop.create_datagram_endpoint(
-                        lambda name=link.name: _LinkProtocol(self, name), local_addr=link.bind
+                        lambda name=link.name: _LinkProtocol(self, name), local_addr=link.bind, reuse_port=REUSE_PORT or None
                     )
                 else:
                     transport = await _PolledLink.bind(self._loop, link.bind)
@@ -205,8 +213,7 @@ class Simulator:
             self._flush()
             while not self._stop.is_set():
                 if not self.lockstep:
-                    self._receive_arrived()
-                    self._catch_up()
+                    self._realtime_step()
                     wake = self.core.next_wakeup()
                     delay = min(MAX_SLEEP, max(0.0, (wake - self.core.time) / self._speed))
                 else:
@@ -308,9 +315,11 @@ class Simulator:
         )
 
     # -- pacing ---------------------------------------------------------------------------
-    def _catch_up(self) -> None:
+    def _pace_target(self, now: float) -> float:
+        """The simulated time the wall clock `now` asks for: re-anchored when SIM_SPEED has
+        changed, and never more than MAX_LAG ahead of the core (a simulator that fell behind
+        slows down instead of jumping; `overruns` counts it)."""
         speed = self.core.params["SIM_SPEED"]
-        now = self._loop.time()
         if speed != self._speed:  # re-anchor so a new speed applies from now on
             self._anchor_wall, self._anchor_sim, self._speed = now, self.core.time, speed
         target = self._anchor_sim + (now - self._anchor_wall) * self._speed
@@ -318,29 +327,40 @@ class Simulator:
             self.overruns += 1
             self._anchor_wall, self._anchor_sim = now, self.core.time + MAX_LAG
             target = self._anchor_sim
-        self._advance(target)
+        return target
 
-    def _receive_arrived(self) -> None:
-        """Realtime: hand the core what arrived on any link since the last wake-up, oldest
-        first, each after advancing the core to the simulated time it arrived (at most MAX_LAG
-        ahead of where the core is: _catch_up deals with a simulator that fell behind)."""
+    def _realtime_step(self) -> None:
+        """One realtime wake-up: what arrived since the last one, each datagram at the simulated
+        time it arrived, then the core up to the present, then everything due is sent."""
         now = self._loop.time()
-        realtime_to_now = now - time.time()
+        target = self._pace_target(now)
         arrived: list = []
+        realtime_to_now = now - time.time()
         for name, link in self._transports.items():
             self.send_errors += link.read(name, READ_PER_WAKE, now, realtime_to_now, arrived)
-        if not arrived:
-            return
+        if arrived:
+            target = self._receive_arrived(arrived, now, target)
+        self._advance(target)
+
+    def _receive_arrived(self, arrived: list, now: float, target: float) -> float:
+        """Hand the core `arrived` ((arrival, link, data, addr), arrival in the loop's clock),
+        oldest first across links, each after advancing the core to the simulated time it
+        arrived, never past `target`. A datagram arriving before the anchor (the pacer has just
+        given up on a backlog) is taken at the core's time. Returns the target to advance to
+        afterwards: `target`, or a new one if a datagram changed SIM_SPEED."""
         t0 = time.perf_counter()
         arrived.sort(key=itemgetter(0))  # stable: one link's datagrams keep their order
         core = self.core
-        limit = core.time + MAX_LAG
         for arrival, name, data, addr in arrived:
-            at = min(self._anchor_sim + (arrival - self._anchor_wall) * self._speed, limit)
+            at = min(self._anchor_sim + (arrival - self._anchor_wall) * self._speed, target)
             if at > core.time:
                 core.advance(at)
             core.receive(name, data, addr)
+            if core.params["SIM_SPEED"] != self._speed:  # from this datagram on, the new speed
+                self._anchor_wall, self._anchor_sim, self._speed = arrival, core.time, core.params["SIM_SPEED"]
+                target = self._pace_target(now)
         self._busy += time.perf_counter() - t0
+        return target
 
     def _advance(self, until: float) -> None:
         t0 = time.perf_counter()

@@ -19,13 +19,15 @@ from sim.client import loopback_config
 
 
 class _RecordingCore:
-    """Stands in for SimCore: advance() moves time in 1 ms steps as the real one does."""
+    """Stands in for SimCore: advance() moves time in 1 ms steps as the real one does; a
+    datagram b"speed=K" sets SIM_SPEED to K, as a PARAM_SET would."""
 
     dt = 0.001
 
-    def __init__(self):
+    def __init__(self, speed=1.0):
         self.time = 0.0
         self.events = []
+        self.params = {"SIM_SPEED": speed}
 
     def advance(self, until):
         while self.time + 0.5 * self.dt <= until:
@@ -34,6 +36,11 @@ class _RecordingCore:
 
     def receive(self, link, data, addr):
         self.events.append(("receive", link, data, self.time))
+        if data.startswith(b"speed="):
+            self.params["SIM_SPEED"] = float(data[6:])
+
+    def take_outgoing(self):
+        return []
 
 
 class _ScriptedLink:
@@ -42,51 +49,87 @@ class _ScriptedLink:
 
     def read(self, name, limit, now, realtime_to_now, out):
         out.extend((t, name, data, ("127.0.0.1", 1)) for t, data in self.items[:limit])
+        self.items = self.items[limit:]
         return 0
 
 
-def _simulator(links: dict, wall_anchor=100.0, sim_anchor=0.0, speed=1.0):
+def _simulator(links: dict, now: float, wall_anchor=100.0, sim_anchor=0.0, speed=1.0):
     sim = server.Simulator(loopback_config(None, lockstep_step=None))
-    sim.core = _RecordingCore()
-    sim._loop = type("Loop", (), {"time": staticmethod(lambda: wall_anchor + 1.0)})()
+    sim.core = _RecordingCore(speed)
+    sim.core.time = sim_anchor
+    sim._loop = type("Loop", (), {"time": staticmethod(lambda: now)})()
     sim._anchor_wall, sim._anchor_sim, sim._speed = wall_anchor, sim_anchor, speed
     sim._transports = links
     return sim
+
+
+def _receives(sim):
+    return [(e[1], e[2], e[3]) for e in sim.core.events if e[0] == "receive"]
 
 
 def test_each_datagram_reaches_the_core_at_its_arrival_oldest_first_across_links():
     sim = _simulator({
         "companion": _ScriptedLink([(100.0031, b"c1"), (100.0052, b"c2")]),
         "gcs": _ScriptedLink([(100.0008, b"g1"), (100.0040, b"g2")]),
-    })  # fmt: skip
-    sim._receive_arrived()
-    got = [(e[1], e[2], e[3]) for e in sim.core.events if e[0] == "receive"]
+    }, now=100.0065)  # fmt: skip
+    sim._realtime_step()
     # the core's clock at each receive: the last 1 ms step at or before the arrival (what waking
     # for the datagram would have given); the order is by arrival, not by link
-    assert got == [("gcs", b"g1", 0.001), ("companion", b"c1", 0.003), ("gcs", b"g2", 0.004), ("companion", b"c2", 0.005)]
+    assert _receives(sim) == [("gcs", b"g1", 0.001), ("companion", b"c1", 0.003), ("gcs", b"g2", 0.004), ("companion", b"c2", 0.005)]
     advances = [e[1] for e in sim.core.events if e[0] == "advance"]
-    assert advances == pytest.approx([0.0008, 0.0031, 0.0040, 0.0052])
+    assert advances == pytest.approx([0.0008, 0.0031, 0.0040, 0.0052, 0.0065])  # then up to the present
+    assert sim.core.time == pytest.approx(0.007) and sim.overruns == 0  # steps to the nearest 1 ms, as SimCore does
 
 
 def test_speed_maps_the_wall_time_of_arrival_to_simulated_time():
-    sim = _simulator({"companion": _ScriptedLink([(100.002, b"a")])}, speed=4.0, sim_anchor=10.0)
-    sim.core.time = 10.0
-    sim._receive_arrived()
-    assert sim.core.events[-1] == ("receive", "companion", b"a", pytest.approx(10.008))
+    sim = _simulator({"companion": _ScriptedLink([(100.002, b"a")])}, now=100.003, speed=4.0, sim_anchor=10.0)
+    sim._realtime_step()
+    assert _receives(sim) == [("companion", b"a", pytest.approx(10.008))]
+    assert sim.core.time == pytest.approx(10.012)
 
 
-def test_a_simulator_far_behind_does_not_step_a_whole_backlog_before_receiving():
-    """More than MAX_LAG behind: the datagram is taken at most MAX_LAG ahead of the core, and
-    _catch_up's overrun handling decides the rest (as it did when the loop read on arrival)."""
-    sim = _simulator({"companion": _ScriptedLink([(100.9, b"late")])})
-    sim._receive_arrived()
-    assert sim.core.events[0] == ("advance", pytest.approx(server.MAX_LAG))
+def test_a_speed_change_applies_from_the_datagram_that_made_it():
+    sim = _simulator({"companion": _ScriptedLink([(100.002, b"speed=2"), (100.004, b"after")])}, now=100.005)
+    sim._realtime_step()
+    # 2 ms at speed 1, then 2 ms at speed 2 (4 ms of simulated time), then 1 ms more at speed 2
+    assert _receives(sim) == [("companion", b"speed=2", 0.002), ("companion", b"after", 0.006)]
+    assert sim.core.time == pytest.approx(0.008) and sim._speed == 2.0
 
 
-def test_nothing_waiting_moves_nothing():
-    sim = _simulator({"companion": _ScriptedLink([])})
-    sim._receive_arrived()
-    assert sim.core.events == []
+def test_a_simulator_far_behind_slows_down_instead_of_stepping_the_backlog():
+    """0.9 s behind: one overrun, the core moves MAX_LAG, and what arrived during the backlog is
+    taken at the core's time (as when the loop read each datagram on arrival)."""
+    sim = _simulator({"companion": _ScriptedLink([(100.5, b"late")])}, now=100.9)
+    sim._realtime_step()
+    assert sim.overruns == 1
+    assert _receives(sim) == [("companion", b"late", 0.0)]
+    assert sim.core.time == pytest.approx(server.MAX_LAG)
+
+
+def test_a_realtime_simulator_answers_the_first_datagram_it_is_sent():
+    """End to end: with nobody to send to, the companion link talks to whoever talks to it
+    first. If the pacer never read its sockets, nothing would come back."""
+    from pymavlink.dialects.v20 import common as mavlink2
+
+    async def scenario():
+        sim = server.Simulator(loopback_config(None, lockstep_step=None))
+        await sim.start()
+        task = asyncio.ensure_future(sim.run())
+        loop = asyncio.get_running_loop()
+        client = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        client.setblocking(False)
+        client.bind(("127.0.0.1", 0))
+        try:
+            mav = mavlink2.MAVLink(None, srcSystem=1, srcComponent=191)
+            client.sendto(mav.heartbeat_encode(18, 8, 0, 0, 0).pack(mav), sim.addresses["companion"])
+            return await asyncio.wait_for(loop.sock_recv(client, 2048), 10.0)
+        finally:
+            sim.stop()
+            await task
+            client.close()
+
+    got = asyncio.run(scenario())
+    assert got[:1] == b"\xfd"  # a MAVLink 2 frame from the simulator
 
 
 def test_the_socket_gives_datagrams_in_order_with_kernel_arrival_times_up_to_its_limit():
