@@ -114,7 +114,8 @@ class _PolledLink:
     def read(self, name: str, limit: int, now: float, realtime_to_now: float, out: list) -> int:
         """Append (arrival, name, data, addr) for up to `limit` waiting datagrams to `out`:
         arrival in the clock of `now`, from the kernel's stamp (CLOCK_REALTIME) shifted by
-        `realtime_to_now`, never later than `now`. Returns the OSErrors met (ICMP errors)."""
+        `realtime_to_now`, never later than `now`. Returns how many reads failed with an OSError
+        (0 or 1: the reading stops at the first, and the next wake-up tries again)."""
         recvmsg, stamped, errors = self.sock.recvmsg, self.stamped, 0
         for _ in range(limit):
             try:
