@@ -14,7 +14,8 @@ Pacing (config `pacing.mode`):
   (MAX_SLEEP, longer when the machine wakes the simulator late). A real PX4 does not reply at
   once either: its MAVLink main loop sleeps between passes, 1.5 ms at the least
   (MAVLINK_MIN_INTERVAL in src/modules/mavlink/mavlink_main.h). TIMESYNC is the exception
-  there (answered at once from its receiver thread); here its answer waits for the wake-up too,
+  there (answered at once from its receiver thread: handle_message_timesync in
+  src/modules/mavlink/mavlink_receiver.cpp, read in older PX4 source); here its answer waits for the wake-up too,
   which adds to a round trip measured with it. A 1 kHz command stream now costs no wake-ups of
   its own: as px4-1.14 with 1 kHz physics and PX4's default streams the simulator took 30 % of
   a core against 38-40 % when it read on arrival (docs/performance.md, "The simulator reads its
