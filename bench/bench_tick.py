@@ -27,19 +27,18 @@ whose allocation saturates are left out, so every allocation is exact, as in nor
 from __future__ import annotations
 
 import os
-import time
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from bench import compiled
-from bench.timing import bench_main, gc_paused, summary_us, time_calls
+from bench.timing import bench_main, summary_us, time_after_sleep, time_calls
 from hexa_offboard import control_reference
 from hexa_offboard.config import load_deployment
 from hexa_offboard.control import Reference
 from hexa_offboard.dynamics import RigidBodyState
 from hexa_offboard.mavlink.codec import VehicleState
-from hexa_offboard.offboard import OffboardService, _set_timer_slack
+from hexa_offboard.offboard import OffboardService
 from hexa_offboard.se3 import exp_so3
 
 SITL_YAML = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "config", "sitl.yaml")
@@ -133,18 +132,9 @@ def _after_sleep(fn, args_list, n: int, period: float = 0.004) -> dict:
     runs; the baseline is the same calls back to back (warm). The ratio is what a wake-up does
     to this machine's caches and predictors: on this VM the first ~0.1 ms after one runs at a
     third of warm speed, which is why a tick in flight costs several times its warm figure."""
-    _set_timer_slack()
-    clock = time.perf_counter_ns
-    cold = np.empty(n)
-    with gc_paused():
-        for k in range(n):
-            args = args_list[k % len(args_list)]
-            time.sleep(period)
-            t0 = clock()
-            fn(*args)
-            cold[k] = clock() - t0
+    (cold,) = time_after_sleep([fn], args_list, n, period)
     warm = time_calls(fn, args_list[: min(n, len(args_list))], repeats=max(1, n // len(args_list)))
-    out = summary_us(cold * 1e-9, warm)
+    out = summary_us(cold, warm)
     out["note"] = f"OffboardService._track right after a {period * 1e3:g} ms sleep ({n} ticks); baseline the same calls warm, back to back"
     return out
 

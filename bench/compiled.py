@@ -22,12 +22,8 @@ import subprocess
 import sys
 import sysconfig
 import tempfile
-import time
 
-import numpy as np
-
-from bench.timing import gc_paused, summary_us, time_calls
-from hexa_offboard.offboard import _set_timer_slack
+from bench.timing import summary_us, time_after_sleep, time_calls
 
 SOURCE = os.path.join(os.path.dirname(os.path.abspath(__file__)), "compiled_reference.c")
 # -ffp-contract=off: no fused multiply-add, which Python's float arithmetic never does, so the
@@ -113,23 +109,6 @@ def check_identical(module, controller, allocator, flat) -> int:
     return exact
 
 
-def _after_sleep_pair(fa, fb, args_list, n: int, period: float) -> tuple[np.ndarray, np.ndarray]:
-    """fa and fb, each timed right after its own sleep of `period`, alternating: both see the
-    same machine at the same moments."""
-    _set_timer_slack()  # as the service sleeps (and bench_tick's own after-sleep row)
-    clock = time.perf_counter_ns
-    ta, tb = np.empty(n), np.empty(n)
-    with gc_paused():
-        for k in range(n):
-            args = args_list[k % len(args_list)]
-            for fn, out in ((fa, ta), (fb, tb)):
-                time.sleep(period)
-                t0 = clock()
-                fn(*args)
-                out[k] = clock() - t0
-    return ta * 1e-9, tb * 1e-9
-
-
 def rows(python_pair, service, flat, reps: int, n_sleep: int, period: float = 0.004) -> dict:
     """`controller+allocation_compiled` (warm) and `..._after_sleep`, each beside the Python pair
     `python_pair(x, r, R)` timed in the same run. `service` is a spare OffboardService of the same
@@ -161,7 +140,7 @@ def rows(python_pair, service, flat, reps: int, n_sleep: int, period: float = 0.
         return not_measured("the compiled pair's thrusts differ from the Python pair's")
     warm = time_calls(compiled_pair, flat, repeats=reps)
     base = time_calls(python_pair, flat, repeats=reps)
-    py_slept, c_slept = _after_sleep_pair(python_pair, compiled_pair, flat, n_sleep, period)
+    py_slept, c_slept = time_after_sleep([python_pair, compiled_pair], flat, n_sleep, period)
     said = f"bench/compiled_reference.c ({' '.join(CFLAGS)}), bit-identical to the Python on {len(flat)} states ({exact} exact)"
     return {
         names[0]: {**summary_us(warm, base),

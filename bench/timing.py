@@ -28,6 +28,26 @@ def time_calls(fn, args_list, repeats: int = 1, warmup: int = 200) -> np.ndarray
     return samples * 1e-9
 
 
+def time_after_sleep(fns, args_list, n: int, period: float) -> list[np.ndarray]:
+    """Per-call wall times (seconds) of each fn in `fns`, every call right after its own sleep
+    of `period` (as the service's tick runs after its wait), the fns alternating so that all
+    see the machine at the same moments. Timer slack is set as the service sets it."""
+    from hexa_offboard.offboard import _set_timer_slack
+
+    _set_timer_slack()
+    clock = time.perf_counter_ns
+    samples = [np.empty(n) for _ in fns]
+    with gc_paused():
+        for k in range(n):
+            args = args_list[k % len(args_list)]
+            for fn, out in zip(fns, samples):
+                time.sleep(period)
+                t0 = clock()
+                fn(*args)
+                out[k] = clock() - t0
+    return [s * 1e-9 for s in samples]
+
+
 def summary_us(samples_s: np.ndarray, baseline_s: np.ndarray | None = None) -> dict:
     """{"median", "p99", "unit": "us", "baseline_median"} from per-call samples in seconds."""
     out = {
